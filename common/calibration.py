@@ -182,7 +182,11 @@ def calibrate_imu(
     if pushes is None:
         pushes = [(i1, int(np.searchsorted(t, t[i1 - 1] + cfg.drive_window_s)))]
     idx = np.concatenate([np.arange(a, b) for a, b in pushes])
-    lev = (acc[idx] - b_a) @ R_tilt.T
+    noise = quality["gyro_noise_rad_s"] / math.sqrt(3.0)  # per axis, per sample
+    up = np.concatenate(
+        [_up_during(t[a:b], gyro[a:b] - b_g, g_hat, noise, i1 - i0) for a, b in pushes]
+    )
+    lev = (acc[idx] - b_a - gravity_m_s2 * up) @ R_tilt.T + [0.0, 0.0, gravity_m_s2]
     w_vert = (gyro[idx] - b_g) @ R_tilt.T[:, 2]
     straight = np.abs(w_vert) < cfg.max_turn_rate_rad_s
     a_h = lev[straight, :2]
@@ -207,6 +211,36 @@ def calibrate_imu(
         )
     q = quat_normalize(quat_mul(quat_from_axis_angle([0, 0, 1], -beta), q_tilt))
     return _result(imu_id, t[i1 - 1], q, b_g, b_a, gravity_m_s2, quality, "drive-off")
+
+
+def _up_during(t: Array, w: Array, up0: Array, noise_rad_s: float, n_rest: int) -> Array:
+    """The up direction in sensor axes through a push that starts at ``up0``.
+
+    A push onto a slope pitches the chair: left as at rest, the gravity the
+    accelerometer feels would turn into a forward or sideways acceleration and
+    skew the mounting yaw. The gyro carries it (``du/dt = -w x u``). On a level
+    floor the carried tilt is only the gyro's noise and bias error (about
+    0.02 deg over a push), yet times g it is a sizeable part of a gentle
+    push's acceleration; so the change is shrunk towards zero unless it stands
+    well above that noise (``|d|^2 -> |d|^2 - (3 sigma)^2``, positive part).
+    """
+    out = np.empty((len(t), 3))
+    up0 = np.asarray(up0, dtype=float)
+    u = up0.copy()
+    dt_mean = (t[-1] - t[0]) / max(len(t) - 1, 1) if len(t) > 1 else 0.0
+    for k in range(len(t)):
+        tau = t[k] - t[0]
+        var = noise_rad_s**2 * (dt_mean * tau + tau**2 / max(n_rest, 1))
+        d = u - up0
+        d2 = float(d @ d)
+        keep = max(0.0, 1.0 - 9.0 * var / d2) if d2 > 0 else 0.0
+        v = up0 + keep * d
+        out[k] = v / np.linalg.norm(v)
+        if k + 1 < len(t):
+            wm = 0.5 * (w[k] + w[k + 1])
+            u = u - np.cross(wm, u) * (t[k + 1] - t[k])
+            u /= np.linalg.norm(u)
+    return out
 
 
 def estimate_wheel_latency(
