@@ -10,10 +10,10 @@ the state.
 
 Per IMU sample (trapezoid of this and the previous sample):
 
-1. the tilt filter (:mod:`.attitude`) gives the up direction ``u``; it is
-   frozen while the chair turns, when the IMU, wherever it sits off the turn
-   centre (an unknown lever arm), feels a centripetal acceleration that
-   would pass for tilt;
+1. the tilt filter (:mod:`.attitude`) carries the up direction ``u`` with the
+   gyro and corrects it slowly with gravity, except while the chair turns,
+   when the IMU, wherever it sits off the turn centre (an unknown lever
+   arm), feels a centripetal acceleration that would pass for tilt;
 2. the EKF predicts with the heading rate (the seed's eq. 2.7, the Euler yaw
    rate ``(w_y sin(roll) + w_z cos(roll)) / cos(pitch)``, which is what a
    tilted chair's heading does, unlike the base z rate or the rate about the
@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .attitude import GravityTracker
+from .attitude import TiltConfig, TiltFilter
 from .ekf import EkfNoise, OdomEKF, S
 from .messages import FusedOdometry, ImuCalibration, ImuSample, PoseFix, WheelOdometry
 from .rest import StationaryDetector
@@ -52,8 +52,9 @@ class FusionConfig:
     wheel_timeout_s: float = 0.5  # wheels silent longer: output is degraded
     max_wheel_lag_s: float = 0.25  # older wheel messages are stale and dropped
     max_imu_gap_s: float = 0.5  # a longer IMU gap is not integrated (degraded)
-    tilt_tau_s: float = 2.0  # accelerometer time constant of the tilt filter
+    tilt_tau_s: float = 5.0  # accelerometer time constant of the tilt filter
     tilt_max_turn_rate_rad_s: float = 0.05  # the tilt is not learnt while turning faster
+    tilt_calm_s: float = 0.3  # ... nor until the rate has stayed below that for this long
     wheel_acc_tau_s: float = 0.15  # smoothing of the wheel speed for its acceleration
     rest_guard_s: float = 0.3  # zero-velocity updates wait this long for motion to show
     slip_hold_s: float = 0.3  # how long a slipping wheel keeps the slip flag up
@@ -82,7 +83,7 @@ class FusionEngine:
             self.cfg.noise.min_gyro_bias_rad_s,
         )
         self.rest = StationaryDetector(gyro_noise * math.sqrt(3.0), acc_noise, self.g)
-        self.tilt = GravityTracker(self.g, self.cfg.tilt_tau_s)
+        self.tilt = TiltFilter(self.g, TiltConfig(tau_s=self.cfg.tilt_tau_s))
         self.t: float | None = None  # filter time = last IMU stamp
         self._prev: tuple[Vec3, Vec3] | None = None
         self._w_last = 0.0  # last heading rate (rad/s)
@@ -102,6 +103,7 @@ class FusionEngine:
         self._travel_prev = 0.0  # the wheel odometry's own odometer at the last reading
         self.slip_monitor: SlipMonitor | None = None
         self.stationary = False
+        self._calm_s = 0.0  # how long the chair has not been turning (s)
         self.counts = {
             "imu": 0, "wheels": 0, "stale": 0, "gap": 0, "slip": 0, "gated": 0,
             "pose": 0, "pose_gated": 0,
@@ -119,7 +121,7 @@ class FusionEngine:
         gap = False
         if self.t is None:
             self._start(t)
-            self.tilt.update(0.0, f, 0.0, 0.0)
+            self.tilt.start(f)
         elif t - self.t > self.cfg.max_imu_gap_s:
             gap = True
             self.counts["gap"] += 1
@@ -141,13 +143,18 @@ class FusionEngine:
         wm = (0.5 * (w[0] + pw[0]), 0.5 * (w[1] + pw[1]), 0.5 * (w[2] + pw[2]))
         fm = (0.5 * (f[0] + pf[0]), 0.5 * (f[1] + pf[1]), 0.5 * (f[2] + pf[2]))
         v = self.ekf.x[S.V, 0].item()
-        if abs(wm[2] - bg) > self.cfg.tilt_max_turn_rate_rad_s and self.tilt.u is not None:
-            ux, uy, uz = self.tilt.u  # turning: centripetal acceleration at the IMU's lever arm
-        else:
-            ux, uy, uz = self.tilt.update(dt, fm, self._a_wheel, v * (wm[2] - bg))
+        wz = wm[2] - bg
+        u = self.tilt.propagate(dt, (wm[0], wm[1], wz))
+        # Turning, or just out of a turn: the IMU, off the turn centre, feels a centripetal and
+        # a tangential acceleration (an unknown lever arm) that would pass for tilt.
+        self._calm_s = self._calm_s + dt if abs(wz) <= self.cfg.tilt_max_turn_rate_rad_s else 0.0
+        if self._calm_s >= self.cfg.tilt_calm_s:
+            self.tilt.observe(dt, fm, self._a_wheel, v * wz)
+        _, uy, uz = self.tilt.level(u)
+        _, wy, wzl = self.tilt.level(wm)
         c2 = uy * uy + uz * uz  # cos^2(pitch)
-        w_v = (wm[1] * uy + wm[2] * uz) / c2  # heading rate, seed eq. 2.7
-        self._a_last = fm[0] - self.g * ux
+        w_v = (wy * uy + wzl * uz) / c2  # heading rate, seed eq. 2.7
+        self._a_last = fm[0] - self.g * self.tilt.gravity_x()  # the accelerometer's own up
         self.ekf.propagate(dt, w_v, self._a_last, math.sqrt(c2), hold=self.stationary)
         self._w_int += w_v * dt
         self._a_int += self._a_last * dt

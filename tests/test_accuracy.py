@@ -14,18 +14,21 @@ import pytest
 from accuracy import SIM_SEEDS, WARTHOG, WARTHOG_RUNS, sim_scores, warthog_scores
 
 MISSES = {
-    ("sim", 1, "ape"): "APE 1.6 % above gyrodometry (0.0446 vs 0.0439 m): no slip burst and no "
-    "stop on this draw for the fusion to gain from; both take heading from the same gyro, whose "
-    "+0.52 % scale error sets both errors; the learnt radius ratio moves the in-place turns' "
-    "travel by about a millimetre, which here happens to count against",
+    ("sim", 1, "ape"): "APE 9 % above gyrodometry (0.0479 vs 0.0439 m): no slip burst and no "
+    "stop on this draw for the fusion to gain from, and both take heading from the same gyro "
+    "(+0.52 % scale error). The tilt filter carries the up direction with the gyro; until the "
+    "first turns have taught it the accelerometer's 1.6 deg offset, the levelled tilt is off by "
+    "up to 2.4 deg in the first turn, and the heading rate's second-order error costs 4 mm "
+    "(0.044 m with the tilt held level); on slopes the same filter is what keeps the path "
+    "straight",
     ("sim", 1, "end"): "the gyro's +0.52 % scale error leaves 5.4 cm at the end; "
     "the wheels-only error (0.36 m) is too small for a 90 % margin (needs a scale calibration)",
     ("sim", 5, "end"): "wheels-only error is only 0.32 m on this draw (effective track near "
     "nominal); 6 cm fused, from the +0.28 % gyro scale error",
-    ("warthog", "asphalt-2024-9-25-12h8s57", "ape"): "0.4 % above gyrodometry (0.502 vs "
-    "0.500 m): the slip check flags three episodes in this skid-steer's turns, and the "
-    "one-wheel correction costs 2 mm of APE (0.498 m with the check off); on the other runs "
-    "the same check removes up to 0.3 m",
+    ("warthog", "asphalt-2024-9-25-12h8s57", "ape"): "4 % above gyrodometry (0.520 vs "
+    "0.500 m): the gyro-carried tilt adds 18 mm here (0.502 m with the accelerometer-only tilt "
+    "filter of before) and the slip check, which flags three episodes in this skid-steer's "
+    "turns, 2 mm; over the ten runs both lower the median APE ratio",
     ("warthog", "grass-2024-8-8-16h19s23", "end"): "wheels-only end error is small by "
     "cancellation (10.5 m, APE 16.9 m); the fused 2.0 m over 269 m (0.75 %) is set by the "
     "wheels' distance scale (-1.4 %) and the gyro scale, which nothing here observes",
