@@ -86,6 +86,10 @@ class Keys:
     def odom_fused(self) -> str:
         return self._k("odom", "fused")
 
+    def pose(self, source: str = "*") -> str:
+        """Absolute pose fixes (:class:`PoseFix`, odometry frame) from ``source``."""
+        return self._k("pose", source)
+
     def calibration(self, imu: str = "0") -> str:
         return self._k("calibration", "imu", imu)
 

@@ -192,8 +192,8 @@ def _fusion(args: argparse.Namespace) -> int:
     return run(
         FusionServiceOptions(
             bus=_bus(args),
-            imu=args.imu,
-            calibration=args.calibration,
+            imus=tuple(i.strip() for i in args.imu.split(",") if i.strip()),
+            calibrations=tuple(args.calibration or ()),
             max_wait_s=wait,
             exit_when_done=args.exit_when_done,
         )
@@ -412,8 +412,8 @@ def _parser() -> argparse.ArgumentParser:
 
     sp = add("fusion", _fusion, "Fusion service: imu/* + odom/wheels -> odom/fused.")
     bus_args(sp)
-    sp.add_argument("--imu", default="0")
-    sp.add_argument("--calibration", type=Path, metavar="FILE")
+    sp.add_argument("--imu", default="0", help="IMU ids to fuse, comma-separated (first: output)")
+    sp.add_argument("--calibration", type=Path, metavar="FILE", action="append", help="one per IMU")
     sp.add_argument(
         "--max-wait",
         default="2",

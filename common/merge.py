@@ -1,17 +1,21 @@
-"""Merging the IMU and wheel streams into one time order, as the offline replay sees it.
+"""Merging the input streams into one time order, as the offline replay sees it.
 
-Each stream arrives in its own order; the fusion must see both in the order
-of their keys (IMU stamp; wheel stamp minus the wheel latency), IMU first at
-equal keys. An IMU sample with key ``k`` is safe to release once a wheel key
-``>= k`` has been seen (no earlier wheel reading can still come) and a wheel
-reading with key ``w`` once an IMU key ``>= w`` has been seen.
+Each stream (every IMU, the wheels) arrives in its own order; the fusion must
+see them all in the order of their keys (IMU stamp; wheel stamp minus the
+wheel latency), and at equal keys in the order the streams were named (the
+IMUs, first IMU first, then the wheels). The head with the smallest key is
+safe to release once every other stream has either a head of its own, has
+shown a key ``>=`` it (no earlier item can still come), or has ended.
 
 Live, waiting for certainty would add a wheel period of latency to every
-fused pose, so a head that has waited ``max_wait_s`` is released anyway; a
-wheel reading arriving after IMU samples it precedes is then applied late
-(the EKF's update carries it across the gap). With ``max_wait_s=None`` the
-merger waits until the other stream has advanced or ended: the exact,
-deterministic order of the offline replay, for replays as fast as possible.
+fused pose, so a head that has waited ``max_wait_s`` is released anyway; an
+item arriving after others it precedes is then applied late (the EKF's
+update carries it across the gap). With ``max_wait_s=None`` the merger waits
+until the other streams have advanced or ended: the exact, deterministic
+order of the offline replay, for replays as fast as possible.
+
+``optional`` streams (absolute pose fixes, which may never come) take their
+place in the order when they have something, but nobody waits for them.
 
 Time is passed in (``now``, seconds on any monotonic clock): no clock here.
 """
@@ -19,72 +23,75 @@ Time is passed in (``now``, seconds on any monotonic clock): no clock here.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from typing import Generic, TypeVar
 
 __all__ = ["TimeMerger"]
 
-A = TypeVar("A")
-B = TypeVar("B")
+T = TypeVar("T")
 
 
-class TimeMerger(Generic[A, B]):
-    """Two in-order streams, ``imu`` (A) and ``wheels`` (B), released in key order."""
+class TimeMerger(Generic[T]):
+    """Named in-order streams released in ``(key, stream order)`` order."""
 
-    def __init__(self, max_wait_s: float | None) -> None:
+    def __init__(
+        self,
+        max_wait_s: float | None,
+        streams: Sequence[str] = ("imu", "wheels"),
+        optional: Sequence[str] = (),
+    ) -> None:
+        names = [*streams, *optional]
+        if len(set(names)) != len(names):
+            raise ValueError(f"stream names must differ: {names}")
         self.max_wait_s = max_wait_s
-        self._imu: deque[tuple[float, float, A]] = deque()
-        self._wheels: deque[tuple[float, float, B]] = deque()
-        self.last_imu_key = float("-inf")
-        self.last_wheel_key = float("-inf")
-        self.imu_done = False
-        self.wheels_done = False
+        self._order = {s: k for k, s in enumerate(names)}
+        self._q: dict[str, deque[tuple[float, float, T]]] = {s: deque() for s in names}
+        self.last_key = {s: float("-inf") for s in names}
+        self._required = list(streams)
+        self._done: set[str] = set()
         self.released_late = 0
 
-    def push_imu(self, key: float, item: A, now: float) -> None:
-        self._imu.append((key, now, item))
-        self.last_imu_key = max(self.last_imu_key, key)
+    def push(self, stream: str, key: float, item: T, now: float) -> None:
+        """Add ``item`` with ``key`` to ``stream`` (KeyError for an unknown stream)."""
+        self._q[stream].append((key, now, item))
+        if key > self.last_key[stream]:
+            self.last_key[stream] = key
 
-    def push_wheels(self, key: float, item: B, now: float) -> None:
-        self._wheels.append((key, now, item))
-        self.last_wheel_key = max(self.last_wheel_key, key)
+    def end(self, stream: str) -> None:
+        """``stream`` has ended: nobody waits for it any more."""
+        if stream in self._q:
+            self._done.add(stream)
+
+    def ended(self, stream: str) -> bool:
+        return stream in self._done
 
     def __len__(self) -> int:
-        return len(self._imu) + len(self._wheels)
+        return sum(len(q) for q in self._q.values())
 
-    def _waited(self, arrived: float, now: float) -> bool:
-        return self.max_wait_s is not None and now - arrived >= self.max_wait_s
-
-    def pop(self, now: float) -> list[tuple[str, A | B]]:
-        """Everything that may be released now, in order, as ``("imu" | "wheels", item)``."""
-        out: list[tuple[str, A | B]] = []
-        qi, qw = self._imu, self._wheels
-        while qi or qw:
-            if qi and qw:
-                if qw[0][0] < qi[0][0]:
-                    out.append(("wheels", qw.popleft()[2]))
-                else:
-                    out.append(("imu", qi.popleft()[2]))
-            elif qi:
-                key, arrived, item = qi[0]
-                if not (self.wheels_done or self.last_wheel_key >= key):
-                    if not self._waited(arrived, now):
-                        break
-                    self.released_late += 1
-                out.append(("imu", item))
-                qi.popleft()
-            else:
-                key, arrived, item = qw[0]
-                if not (self.imu_done or self.last_imu_key >= key):
-                    if not self._waited(arrived, now):
-                        break
-                    self.released_late += 1
-                out.append(("wheels", item))
-                qw.popleft()
+    def pop(self, now: float) -> list[tuple[str, T]]:
+        """Everything that may be released now, in order, as ``(stream, item)``."""
+        out: list[tuple[str, T]] = []
+        queues, order = self._q, self._order
+        while True:
+            heads = [(q[0][0], order[s], s) for s, q in queues.items() if q]
+            if not heads:
+                break
+            key, _, s = min(heads)
+            blocked = any(
+                o != s and not queues[o] and o not in self._done and self.last_key[o] < key
+                for o in self._required
+            )
+            if blocked:
+                arrived = queues[s][0][1]
+                if self.max_wait_s is None or now - arrived < self.max_wait_s:
+                    break
+                self.released_late += 1
+            out.append((s, queues[s].popleft()[2]))
         return out
 
     def next_deadline(self) -> float | None:
         """When a waiting head will be released by the timeout (None: no timeout pending)."""
         if self.max_wait_s is None:
             return None
-        heads = [q[0][1] for q in (self._imu, self._wheels) if q]
+        heads = [q[0][1] for q in self._q.values() if q]
         return min(heads) + self.max_wait_s if heads else None

@@ -1,13 +1,15 @@
-"""``chairodom fusion``: calibrated IMU + wheel odometry in, ``odom/fused`` out.
+"""``chairodom fusion``: calibrated IMUs + wheel odometry (+ pose fixes) in, ``odom/fused`` out.
 
-The two streams are merged into one time order (:mod:`chairodom.common.merge`):
-wheel readings at their true instant ``t - wheel_latency_s``, IMU first at
-ties. Live, a sample waits at most ``max_wait_s`` for the other stream; with
+The streams are merged into one time order (:mod:`chairodom.common.merge`):
+wheel readings at their true instant ``t - wheel_latency_s``, the IMUs first
+at ties (in the order given; the first IMU sets the output rate), absolute
+pose fixes (``pose/<source>``, never waited for) where their time puts them.
+Live, a sample waits at most ``max_wait_s`` for the other streams; with
 ``max_wait_s=None`` (replays as fast as possible) it waits for certainty, so
-the result is the offline replay's, message for message. The calibration
-comes from ``--calibration FILE`` or from the IMU service's queryable.
-A source whose status says ``done``, or whose liveliness token vanishes,
-counts as ended.
+the result is the offline replay's, message for message. Each IMU's
+calibration comes from a ``--calibration FILE`` (matched by its ``imu`` id) or
+from that IMU service's queryable. A source whose status says ``done``, or
+whose liveliness token vanishes, counts as ended.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from chairodom.common.merge import TimeMerger
 from chairodom.common.messages import (
     ImuCalibration,
     ImuSample,
+    PoseFix,
     StageHealth,
     WheelOdometry,
     decode,
@@ -38,21 +41,30 @@ from chairodom.services.fusion.stage import FusionStage
 __all__ = ["FusionServiceOptions", "run"]
 
 log = logging.getLogger("chairodom.fusion")
-SOURCES = {"imu": "imu", "encoder": "wheels"}  # health service name -> merged stream
+
+
+def imu_service_name(imu: str) -> str:
+    """The health name of the IMU service for ``imu`` (as the IMU service names itself)."""
+    return "imu" if imu == "0" else f"imu{imu}"
 
 
 @dataclass(frozen=True)
 class FusionServiceOptions:
     bus: BusOptions
-    imu: str = "0"
-    calibration: Path | None = None
+    imus: tuple[str, ...] = ("0",)  # the first sets the output rate
+    calibrations: tuple[Path, ...] = ()
     max_wait_s: float | None = 0.002
     exit_when_done: bool = False
+
+    def sources(self) -> dict[str, str]:
+        """Health service name -> merged stream."""
+        return {imu_service_name(i): f"imu:{i}" for i in self.imus} | {"encoder": "wheels"}
 
 
 def run(o: FusionServiceOptions) -> int:
     stop = StopFlag()
     keys = o.bus.keys
+    sources = o.sources()
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     with open_session(o.bus) as session:
         health = Health(session, keys, "fusion")
@@ -62,12 +74,12 @@ def run(o: FusionServiceOptions) -> int:
             return lambda s: inbox.put((kind, s.payload.to_bytes()))
 
         def on_health(s: zenoh.Sample) -> None:
-            if str(s.key_expr).rsplit("/", 1)[-1] in SOURCES:
+            if str(s.key_expr).rsplit("/", 1)[-1] in sources:
                 inbox.put(("health", s.payload.to_bytes()))
 
         def on_alive(s: zenoh.Sample) -> None:
             name = str(s.key_expr).rsplit("/", 1)[-1]
-            if s.kind == zenoh.SampleKind.DELETE and name in SOURCES:
+            if s.kind == zenoh.SampleKind.DELETE and name in sources:
                 inbox.put(("gone", name.encode()))
 
         def on_reply(r: zenoh.Reply) -> None:
@@ -75,16 +87,21 @@ def run(o: FusionServiceOptions) -> int:
                 inbox.put(("cal", r.ok.payload.to_bytes()))
 
         subs = [
-            session.declare_subscriber(keys.imu(o.imu), feed("imu")),
+            *(session.declare_subscriber(keys.imu(i), feed(f"imu:{i}")) for i in o.imus),
+            *(session.declare_subscriber(keys.calibration(i), feed("cal")) for i in o.imus),
             session.declare_subscriber(keys.odom_wheels(), feed("wheels")),
-            session.declare_subscriber(keys.calibration(o.imu), feed("cal")),
+            session.declare_subscriber(keys.pose("*"), feed("pose")),
             session.declare_subscriber(keys.health("*"), on_health),
             session.liveliness().declare_subscriber(keys.health("*"), on_alive),
         ]
         try:
-            cal = load_calibration(o.calibration) if o.calibration else None
-            ask = None if cal else (lambda: session.get(keys.calibration(o.imu), on_reply))
-            _Loop(o, cal, pub, health, ask).run(inbox, stop)
+            cals = [load_calibration(p) for p in o.calibrations]
+
+            def ask(missing: list[str]) -> None:
+                for i in missing:
+                    session.get(keys.calibration(i), on_reply)
+
+            _Loop(o, cals, pub, health, ask).run(inbox, stop)
         finally:
             for sub in subs:
                 sub.undeclare()
@@ -97,49 +114,66 @@ class _Loop:
     def __init__(
         self,
         o: FusionServiceOptions,
-        cal: ImuCalibration | None,
+        cals: list[ImuCalibration],
         pub: zenoh.Publisher,
         health: Health,
-        ask: Callable[[], object] | None,
+        ask: Callable[[list[str]], object],
     ) -> None:
         self.o, self.pub, self.health, self.ask = o, pub, health, ask
-        self.merger: TimeMerger[ImuSample, WheelOdometry] = TimeMerger(o.max_wait_s)
+        self.sources = o.sources()
+        self.merger: TimeMerger[object] = TimeMerger(
+            o.max_wait_s, [f"imu:{i}" for i in o.imus] + ["wheels"], optional=["pose"]
+        )
         self.stage: FusionStage | None = None
         self.latency = 0.0
-        self.pending: list[tuple[str, bytes, float]] = []  # inputs before the calibration
+        self.cals: dict[str, ImuCalibration] = {}
+        self.pending: list[tuple[str, bytes, float]] = []  # inputs before the calibrations
         self.rejected_decode = 0
         self.next_ask = 0.0
-        if cal is not None:
-            self._calibrated(cal)
+        for c in cals:
+            self._calibration(c)
 
-    def _calibrated(self, cal: ImuCalibration) -> None:
-        self.stage = FusionStage(cal)
-        self.latency = cal.wheel_latency_s
-        log.info("calibration received (wheel latency %.3f s)", self.latency)
+    def _missing(self) -> list[str]:
+        return [i for i in self.o.imus if i not in self.cals]
+
+    def _calibration(self, cal: ImuCalibration) -> None:
+        """One IMU's calibration; with all of them, the stage starts."""
+        if self.stage is not None or cal.imu not in self.o.imus or cal.imu in self.cals:
+            return
+        self.cals[cal.imu] = cal
+        log.info("calibration of IMU %s received", cal.imu)
+        if self._missing():
+            return
+        first, *more = (self.cals[i] for i in self.o.imus)
+        self.stage = FusionStage(first, more=more)
+        self.latency = first.wheel_latency_s
+        log.info("fusing IMUs %s (wheel latency %.3f s)", ",".join(self.o.imus), self.latency)
+        for k, p, t in self.pending:
+            self._take(k, p, t)
+        self.pending.clear()
 
     def _take(self, kind: str, payload: bytes, now: float) -> None:
         """One inbox item into the merger (raises DecodeError for a bad payload)."""
         m = self.merger
         if kind == "cal":
-            if self.stage is None:
-                self._calibrated(decode(payload, ImuCalibration))
-                for k, p, t in self.pending:
-                    self._take(k, p, t)
-                self.pending.clear()
-        elif self.stage is None:
-            self.pending.append((kind, payload, now))
-        elif kind == "imu":
-            s = decode(payload, ImuSample)
-            m.push_imu(s.t, s, now)
-        elif kind == "wheels":
-            w = decode(payload, WheelOdometry)
-            m.push_wheels(w.t - self.latency, w, now)
+            self._calibration(decode(payload, ImuCalibration))
         elif kind == "health":
             h = decode(payload, StageHealth)
             if h.status == "done":
-                setattr(m, f"{SOURCES[h.service]}_done", True)
+                m.end(self.sources[h.service])
         elif kind == "gone":
-            setattr(m, f"{SOURCES[payload.decode()]}_done", True)
+            m.end(self.sources[payload.decode()])
+        elif self.stage is None:
+            self.pending.append((kind, payload, now))
+        elif kind == "wheels":
+            w = decode(payload, WheelOdometry)
+            m.push("wheels", w.t - self.latency, w, now)
+        elif kind == "pose":
+            p = decode(payload, PoseFix)
+            m.push("pose", p.t, p, now)
+        else:
+            s = decode(payload, ImuSample)
+            m.push(kind, s.t, s, now)
 
     def run(self, inbox: queue.SimpleQueue[tuple[str, bytes]], stop: StopFlag) -> None:
         merger = self.merger
@@ -151,8 +185,8 @@ class _Loop:
             except queue.Empty:
                 kind, payload = "", b""
             now = time.monotonic()
-            if self.stage is None and self.ask is not None and now >= self.next_ask:
-                self.ask()  # the IMU service may have calibrated before we came
+            if self.stage is None and now >= self.next_ask:
+                self.ask(self._missing())  # the IMU services may have calibrated before we came
                 self.next_ask = now + 2.0
             try:
                 if kind:
@@ -169,23 +203,26 @@ class _Loop:
     def _release(self, now: float) -> None:
         stage, pub = self.stage, self.pub
         for which, msg in self.merger.pop(now):
-            if which == "imu":
+            if which == "wheels":
+                stage.on_wheels(msg)  # type: ignore[union-attr, arg-type]
+            elif which == "pose":
+                stage.on_pose(msg)  # type: ignore[union-attr, arg-type]
+            else:
                 out = stage.on_imu(msg)  # type: ignore[union-attr, arg-type]
                 if out is not None:
                     pub.put(encode(out))
-            else:
-                stage.on_wheels(msg)  # type: ignore[union-attr, arg-type]
 
     def _report(self) -> bool:
         """Health now and then; True when a finite run is over."""
         m = self.merger
-        done = self.o.exit_when_done and m.imu_done and m.wheels_done and not len(m)
+        ended = all(m.ended(s) for s in self.sources.values())
+        done = self.o.exit_when_done and ended and not len(m)
         if self.stage is None:
             if self.health.due():
                 self.health.report(
                     {"pending": len(self.pending)},
                     status="calibrating",
-                    last_error="waiting for the IMU calibration",
+                    last_error="waiting for the calibration of IMU " + ",".join(self._missing()),
                 )
             return False
         if done or self.health.due():
