@@ -117,7 +117,8 @@ class FusionEngine:
             return None
         self.counts["imu"] += 1
         bg = self.ekf.x[S.BG, 0].item()
-        self.stationary = self.rest.on_imu(t, w[0], w[1], w[2] - bg, f[0], f[1], f[2])
+        bg_sigma = math.sqrt(self.ekf.P[S.BG, S.BG])
+        self.stationary = self.rest.on_imu(t, w[0], w[1], w[2] - bg, *f, bg_sigma)
         gap = False
         if self.t is None:
             self._start(t)

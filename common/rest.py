@@ -121,10 +121,23 @@ class StationaryDetector:
         self._t_wheel = t
 
     def on_imu(
-        self, t: float, wx: float, wy: float, wz: float, ax: float, ay: float, az: float
+        self,
+        t: float,
+        wx: float,
+        wy: float,
+        wz: float,
+        ax: float,
+        ay: float,
+        az: float,
+        bias_sigma_rad_s: float = 0.0,
     ) -> bool:
         """Feed a calibrated IMU sample (``wz``: bias-corrected); return whether the chair
-        is stationary now."""
+        is stationary now.
+
+        ``bias_sigma_rad_s``: how uncertain the bias removed from ``wz`` is. A mean rate
+        within it is no evidence of a slow turn: with a calibration from an earlier
+        power-up the bias has moved, and the stop is exactly where it is learnt again.
+        """
         w2 = wx * wx + wy * wy + wz * wz
         da = math.sqrt(ax * ax + ay * ay + az * az) - self.g
         if self._t_imu is None or not math.isfinite(self._gyro_e2):
@@ -137,7 +150,8 @@ class StationaryDetector:
             self._wz_mean += a * (wz - self._wz_mean)
         self._t_imu = t
         # Spread of an exponential mean of white noise: sigma * sqrt(a / (2 - a)).
-        mean_thr = self.k_mean * self.gyro_noise_z * math.sqrt(a / (2.0 - a))
+        spread = self.gyro_noise_z * math.sqrt(a / (2.0 - a))
+        mean_thr = self.k_mean * math.sqrt(spread * spread + bias_sigma_rad_s * bias_sigma_rad_s)
         if (
             self._gyro_e2 < self.gyro_thr2
             and self._acc_e2 < self.acc_thr2

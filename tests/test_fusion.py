@@ -8,6 +8,7 @@ import msgspec
 import numpy as np
 import pytest
 
+from chairodom.common.ekf import S
 from chairodom.common.fusion import FusionEngine
 from chairodom.common.messages import (
     CalibrationQuality,
@@ -114,3 +115,26 @@ def test_replay_is_deterministic(tmp_path) -> None:
     a, b = replay_run(run), replay_run(run)
     assert np.array_equal(a.fused, b.fused)
     assert msgspec.to_builtins(a.calibration) == msgspec.to_builtins(b.calibration)
+
+
+def test_a_stop_refines_the_gyro_bias() -> None:
+    """A stored calibration from an earlier power-up: the gyro bias has moved by
+    0.003 rad/s (0.17 deg/s) since. Driving straight, the heading drifts at that rate;
+    one 10 s stop (wheels still, IMU quiet) teaches the filter the new bias and holds the
+    pose, and the heading stays put on the next stretch."""
+    bias = 0.003
+    eng = FusionEngine(_cal())
+    travel, yaw, x = 0.0, {}, {}
+    for k in range(1000, 6000):  # 10-60 s: after the calibration's rest, so a stored one
+        t = k * 0.01
+        v = 0.0 if 3000 <= k < 4000 else 0.5  # a stop from 30 to 40 s
+        if k % 2 == 0:
+            travel += 0.02 * v
+            eng.on_wheels(_wheels(t, 0.02, travel, v))
+        out = eng.on_imu(_imu(t, wz=bias))
+        yaw[k], x[k] = out.yaw, out.x
+    assert out.stationary is False and eng.counts["imu"] == 5000
+    assert abs(eng.ekf.x[S.BG, 0] - bias) < 2e-4
+    assert abs(yaw[2999] - yaw[1000]) > 0.04  # 20 s at the unknown bias before the stop
+    assert abs(yaw[5999] - yaw[4100]) < 0.1 * bias * 19.0  # after it: a tenth of that
+    assert abs(x[3999] - x[3200]) < 1e-3  # the pose was held through the stop
