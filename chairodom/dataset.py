@@ -29,6 +29,7 @@ from chairodom.common.validate import MAX_ACC_M_S2, MAX_GYRO_RAD_S
 __all__ = [
     "IMU_COLUMNS",
     "MAX_BAD_FRACTION",
+    "POSE_COLUMNS",
     "Run",
     "RunMeta",
     "Table",
@@ -45,6 +46,8 @@ IMU_COLUMNS = ("t", "ax", "ay", "az", "gx", "gy", "gz")
 TICK_COLUMNS = ("t", "left_ticks", "right_ticks")
 RATE_COLUMNS = ("t", "left_rad_s", "right_rad_s")
 TRUTH_COLUMNS = ("t", "x", "y", "yaw")
+# Absolute pose fixes (odom frame) from outside the odometry: LIDAR, camera, beacons.
+POSE_COLUMNS = ("t", "x", "y", "yaw", "std_xy_m", "std_yaw_rad", "has_yaw")
 MAX_BAD_FRACTION = 0.05
 
 Array = NDArray[np.float64]
@@ -93,6 +96,7 @@ class Run:
     wheel_kind: str  # "ticks" or "rad_s"
     truth: Table | None
     more_imus: dict[str, Table] = field(default_factory=dict)  # id -> imu-<id>.csv
+    poses: Table | None = None  # poses.csv: absolute fixes to fuse
 
     def imus(self) -> dict[str, Table]:
         """Every IMU of the run by id: ``imu.csv`` is IMU "0"."""
@@ -103,6 +107,8 @@ class Run:
         tables |= {f"imu-{k}.csv": v for k, v in self.more_imus.items()}
         if self.truth is not None:
             tables["ground_truth.csv"] = self.truth
+        if self.poses is not None:
+            tables["poses.csv"] = self.poses
         return {k: v.dropped for k, v in tables.items() if v.dropped}
 
 
@@ -292,8 +298,17 @@ def load_run(directory: str | os.PathLike[str]) -> Run:
         if not imu_id or imu_id == "0":
             raise DatasetError(f"{p}: an extra IMU needs an id other than 0 (imu-<id>.csv)")
         more[imu_id] = read_table(p, (IMU_COLUMNS,))
+    poses_path = d / "poses.csv"
+    poses = read_table(poses_path, (POSE_COLUMNS,)) if poses_path.exists() else None
     return Run(
-        path=d, meta=meta, imu=imu, wheels=wheels, wheel_kind=kind, truth=truth, more_imus=more
+        path=d,
+        meta=meta,
+        imu=imu,
+        wheels=wheels,
+        wheel_kind=kind,
+        truth=truth,
+        more_imus=more,
+        poses=poses,
     )
 
 

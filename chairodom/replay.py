@@ -25,7 +25,13 @@ from chairodom.common.calibration import (
 from chairodom.common.fusion import FusionConfig
 from chairodom.common.imu_dr import ImuDeadReckoner
 from chairodom.common.kinematics import DiffDriveGeometry
-from chairodom.common.messages import ImuCalibration, RawImu, RawWheels, WheelOdometry
+from chairodom.common.messages import (
+    ImuCalibration,
+    PoseFix,
+    RawImu,
+    RawWheels,
+    WheelOdometry,
+)
 from chairodom.dataset import Run, RunMeta, write_csv
 from chairodom.progress import Progress
 from chairodom.services.encoder.stage import EncoderStage
@@ -47,7 +53,7 @@ Array = NDArray[np.float64]
 
 FUSED_COLUMNS = (
     "t", "x", "y", "yaw", "vx", "wz", "var_x", "var_y", "var_yaw",
-    "gyro_bias", "stationary", "slip", "degraded",
+    "gyro_bias", "stationary", "slip", "degraded", "cov_xy",
 )  # fmt: skip
 WHEEL_COLUMNS = ("t", "x", "y", "yaw", "vx", "wz")
 IMU_COLUMNS = ("t", "x", "y", "yaw")
@@ -134,6 +140,28 @@ def _imu_rows_in_time_order(run: Run) -> list[tuple[float, int, list[float]]]:
     return rows
 
 
+def pose_fixes(run: Run) -> list[PoseFix]:
+    """The run's ``poses.csv`` as pose messages (none without the file)."""
+    if run.poses is None:
+        return []
+    out = []
+    for t, x, y, yaw, s_xy, s_yaw, has_yaw in run.poses.data.tolist():
+        v = s_xy * s_xy
+        cov = (v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, s_yaw * s_yaw)
+        out.append(PoseFix(t=t, source="poses", x=x, y=y, yaw=yaw, cov=cov, has_yaw=has_yaw > 0))
+    return out
+
+
+def _corrections(run: Run, wheels: list[WheelOdometry], latency_s: float) -> list[tuple]:
+    """Wheel readings (at their true instant, latency removed) and pose fixes, in the
+    order the live fusion's merger gives them: by time, wheels first at ties."""
+    events = [(w.t - latency_s, 0, k, w) for k, w in enumerate(wheels)]
+    events += [(p.t, 1, k, p) for k, p in enumerate(pose_fixes(run))]
+    if run.poses is not None:
+        events.sort(key=lambda e: e[:3])
+    return events
+
+
 def replay_run(
     run: Run,
     calibration: ImuCalibration | None = None,
@@ -153,13 +181,20 @@ def replay_run(
     fused_rows: list[tuple[float, ...]] = []
     imu_out: list[tuple[float, float, float, float]] = []
     bar = Progress(len(imu_rows), "replay") if progress else None
-    # Wheel readings take their place in time at their true instant, latency removed.
-    wheel_key = [w.t - cal.wheel_latency_s for w in wheels]
-    j, nw = 0, len(wheels)
+    events = _corrections(run, wheels, cal.wheel_latency_s)
+    event_key = [e[0] for e in events]
+    j, nw = 0, len(events)
     seqs = [0] * len(ids)
+
+    def correct(event: tuple) -> None:
+        if event[1] == 0:
+            fusion.on_wheels(event[3])
+        else:
+            fusion.on_pose(event[3])
+
     for i, (t, k, (_, ax, ay, az, gx, gy, gz)) in enumerate(imu_rows):
-        while j < nw and wheel_key[j] < t:
-            fusion.on_wheels(wheels[j])
+        while j < nw and event_key[j] < t:
+            correct(events[j])
             j += 1
         raw = RawImu(t=t, imu=ids[k], seq=seqs[k], acc_m_s2=(ax, ay, az), gyro_rad_s=(gx, gy, gz))
         seqs[k] += 1
@@ -173,12 +208,12 @@ def replay_run(
             c = f.cov_pose
             fused_rows.append(
                 (f.t, f.x, f.y, f.yaw, f.vx, f.wz, c[0], c[4], c[8], f.gyro_bias_rad_s,
-                 f.stationary, f.slip, f.degraded)
+                 f.stationary, f.slip, f.degraded, c[1])
             )  # fmt: skip
         if bar is not None and not i % 512:
             bar.update(i)
     while j < nw:
-        fusion.on_wheels(wheels[j])
+        correct(events[j])
         j += 1
     if bar is not None:
         bar.close()
@@ -216,7 +251,7 @@ def write_outputs(result: ReplayResult, out_dir: str | Path) -> None:
         out / "odom.csv",
         FUSED_COLUMNS,
         result.fused,
-        [*pose, "%.5f", "%.6f", "%.4g", "%.4g", "%.4g", "%.4g", "%d", "%d", "%d"],
+        [*pose, "%.5f", "%.6f", "%.4g", "%.4g", "%.4g", "%.4g", "%d", "%d", "%d", "%.4g"],
     )
     write_csv(out / "wheel_odom.csv", WHEEL_COLUMNS, result.wheel, [*pose, "%.5f", "%.6f"])
     write_csv(out / "imu_odom.csv", IMU_COLUMNS, result.imu, pose)
