@@ -23,6 +23,7 @@ from pathlib import Path
 from chairodom.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag, open_session
 from chairodom.common.errors import ChairodomError
 from chairodom.common.messages import StartSignal, encode
+from chairodom.services.fusion.service import imu_service_name
 from chairodom.sources import parse_source
 
 __all__ = ["UpOptions", "UpResult", "run_up"]
@@ -148,7 +149,10 @@ def run_up(o: UpOptions) -> UpResult:
         if not o.connect:
             sup.start("router", ["router", "--listen", o.listen, *x.get("router", [])])
             order.append("router")
+        imus = _imus_of(spec.path) if spec.kind == "replay" else ["0"]
         fusion = ["fusion", *common, *cal, *(["--max-wait", "none"] if fast else [])]
+        if len(imus) > 1:
+            fusion += ["--imu", ",".join(imus)]
         sup.start("fusion", fusion + (["--exit-when-done"] if finite else []) + x.get("fusion", []))
         order.append("fusion")
         if o.record:
@@ -158,20 +162,24 @@ def run_up(o: UpOptions) -> UpResult:
         src = ["--source", o.source, "--speed", repr(o.speed), "--start-at", "wait"]
         sim = ["--sim-route", o.sim_route, "--sim-seed", str(o.sim_seed)]
         laps = ["--laps", str(o.laps)] if o.laps is not None else []
-        sup.start(
-            "imu",
-            [
-                "imu",
-                *common,
-                *src,
-                *cal,
-                *sim,
-                *laps,
-                "--sim-rate",
-                repr(o.imu_rate_hz),
-                *x.get("imu", []),
-            ],
-        )
+        sources = [imu_service_name(i) for i in imus] + ["encoder"]
+        for i, name in zip(imus, sources, strict=False):
+            sup.start(
+                name,
+                [
+                    "imu",
+                    *common,
+                    *src,
+                    *(cal if i == "0" else []),
+                    *sim,
+                    *laps,
+                    "--imu",
+                    i,
+                    "--sim-rate",
+                    repr(o.imu_rate_hz),
+                    *x.get("imu", []),
+                ],
+            )
         sup.start(
             "encoder",
             [
@@ -185,24 +193,30 @@ def run_up(o: UpOptions) -> UpResult:
                 *x.get("encoder", []),
             ],
         )
-        order += ["imu", "encoder"]
-        # Both sources have loaded their data once their tokens are up: start them together.
-        _wait_alive(bus, ["imu", "encoder"], stop, timeout_s=60.0)
+        order += sources
+        # The sources have loaded their data once their tokens are up: start them together.
+        _wait_alive(bus, sources, stop, timeout_s=60.0)
         start_at = time.time() + o.startup_s
         _send_start(bus, start_at)
-        return UpResult(_supervise(sup, finite, stop), start_at)
+        return UpResult(_supervise(sup, finite, stop, [*sources, "fusion"]), start_at)
     finally:
         sup.stop(list(reversed(order)))
 
 
-def _supervise(sup: _Supervisor, finite: bool, stop: StopFlag) -> int:
+def _imus_of(run_dir: Path | None) -> list[str]:
+    """The IMU ids of a run directory: ``imu.csv`` is "0", ``imu-<id>.csv`` the others."""
+    more = sorted(p.stem[len("imu-") :] for p in Path(run_dir or ".").glob("imu-*.csv"))
+    return ["0", *(i for i in more if i and i != "0")]
+
+
+def _supervise(sup: _Supervisor, finite: bool, stop: StopFlag, ends: list[str]) -> int:
     """Watch the children until a finite run completes, a signal comes, or a child gives up."""
     while not stop.wait(0.2):
         for c in list(sup.children.values()):
             code = c.proc.poll()
             if code is None or c.finished:
                 continue
-            if code == 0 and finite and c.name in ("imu", "encoder", "fusion"):
+            if code == 0 and finite and c.name in ends:
                 c.finished = True
                 log.info("%s finished", c.name)
                 continue
@@ -216,6 +230,6 @@ def _supervise(sup: _Supervisor, finite: bool, stop: StopFlag) -> int:
             log.warning("%s exited with %d: restarting", c.name, code)
             time.sleep(min(2.0, 0.25 * 2**c.restarts))
             sup.start(c.name, c.args)
-        if finite and all(sup.children[n].finished for n in ("imu", "encoder", "fusion")):
+        if finite and all(sup.children[n].finished for n in ends):
             return 0
     return 0

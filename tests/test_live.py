@@ -51,11 +51,12 @@ def _through_the_bus(run_dir: Path, tmp: Path, *extra: str) -> np.ndarray:
     return _fused(rec)
 
 
-@pytest.mark.parametrize("source", ["sim", "warthog"])
+@pytest.mark.parametrize("source", ["sim", "sim-two-imus", "warthog"])
 def test_a_replay_through_the_bus_equals_the_offline_replay(source: str, tmp_path: Path) -> None:
-    if source == "sim":
+    """Two IMUs: one IMU service each, the fusion merging three streams in the replay's order."""
+    if source.startswith("sim"):
         run_dir = tmp_path / "run"
-        simulate(run_dir, seed=2)
+        simulate(run_dir, seed=2, imu_count=2 if source == "sim-two-imus" else 1)
     else:  # wheel speeds instead of counts, and a 0.17 s wheel latency to order by
         run_dir = WARTHOG / "grass-2024-7-29-14h8s51"
         if not run_dir.is_dir():

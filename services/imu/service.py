@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 from chairodom.bus import BusOptions, Health, StopFlag, open_session, publisher
 from chairodom.calibration_store import load_calibration
 from chairodom.common.calibration import OnlineCalibrator
+from chairodom.common.errors import ConfigError
 from chairodom.common.messages import ImuCalibration, RawImu, encode
 from chairodom.services.imu.stage import ImuStage
 from chairodom.services.shell import StartGate, pump_bus, pump_rows
@@ -52,10 +53,15 @@ def _rows(
         from chairodom.services.encoder.stage import EncoderStage
 
         run = load_run(src.spec.path)  # type: ignore[arg-type]
+        tables = run.imus()
+        if o.imu not in tables:
+            raise ConfigError(f"{run.path}: no IMU {o.imu!r} (it has {', '.join(tables)})")
         if cal is None:
-            cal = calibrate_run(run, wheel_odometry(run, EncoderStage(geometry_of(run))))
+            wheels = wheel_odometry(run, EncoderStage(geometry_of(run)))
+            cal = calibrate_run(run, wheels, o.imu)
+        # One schedule for every IMU of the run (and the encoder): they start together.
         schedule = src.replay_schedule((run.imu.data[0, 0], run.wheels.data[0, 0]))
-        return run.imu.data.tolist(), cal, schedule
+        return tables[o.imu].data.tolist(), cal, schedule
     from chairodom.sim import simulate_run
 
     rate = src.sim_rate_hz or 100.0
