@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
-from baseline import ape_and_end, gyrodometry, wheels_only
+import numpy as np
+from baseline import ape_and_end, gyrodometry, read_rows, wheels_only
 
 from chairodom.dataset import load_run
-from chairodom.replay import replay_run
+from chairodom.replay import FUSED_COLUMNS, replay_run
 from chairodom.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +31,7 @@ WARTHOG_RUNS = (
     "grass-2024-8-8-16h19s23",
 )
 SIM_SEEDS = (1, 2, 3, 4, 5)
+CHI2_2DOF_95 = 5.991
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,8 @@ class Scores:
     gyro_end: float
     wheels_ape: float
     wheels_end: float
+    within_2sigma: float = float("nan")  # share of fused poses whose 2-sigma ellipse holds truth
+    track_learned_m: float = 0.0  # the fusion's effective track width at the end (0: not ready)
 
     @property
     def ape_ratio(self) -> float:
@@ -58,12 +63,33 @@ class Scores:
         )
 
 
+def within_2sigma(fused: np.ndarray, run_dir: Path) -> float:
+    """Share of fused poses whose reported 2-sigma position ellipse contains the truth
+    (truth in the odom frame: relative to its pose at the first fused time)."""
+    _, gt = read_rows(run_dir / "ground_truth.csv")
+    t = fused[:, 0]
+    keep = (t >= gt[0, 0]) & (t <= gt[-1, 0])
+    f = fused[keep]
+    x0, y0, th0 = (np.interp(f[0, 0], gt[:, 0], gt[:, k]) for k in (1, 2, 3))
+    c, s = math.cos(th0), math.sin(th0)
+    dx = np.interp(f[:, 0], gt[:, 0], gt[:, 1]) - x0
+    dy = np.interp(f[:, 0], gt[:, 0], gt[:, 2]) - y0
+    ex, ey = f[:, 1] - (c * dx + s * dy), f[:, 2] - (-s * dx + c * dy)
+    col = FUSED_COLUMNS.index
+    vx, vy, cxy = f[:, col("var_x")], f[:, col("var_y")], f[:, col("cov_xy")]
+    det = vx * vy - cxy * cxy
+    ok = det > 0
+    d2 = (vy * ex * ex - 2 * cxy * ex * ey + vx * ey * ey)[ok] / det[ok]
+    return float(np.mean(d2 <= CHI2_2DOF_95))
+
+
 def score(run_dir: Path, name: str) -> Scores:
     result = replay_run(load_run(run_dir))
     f = ape_and_end(result.fused, run_dir)
     g = ape_and_end(gyrodometry(run_dir), run_dir)
     w = ape_and_end(wheels_only(run_dir), run_dir)
-    return Scores(name, *f, *g, *w)
+    track = result.wheel_model.get("track_width_m", 0.0) if result.wheel_model else 0.0
+    return Scores(name, *f, *g, *w, within_2sigma(result.fused, run_dir), track)
 
 
 @cache

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _read(path: Path) -> tuple[list[str], np.ndarray]:
+def read_rows(path: Path) -> tuple[list[str], np.ndarray]:
     header = path.read_text().split("\n", 1)[0].strip().split(",")
     data = np.genfromtxt(path, delimiter=",", skip_header=1)
     data = data[np.isfinite(data).all(axis=1)]
@@ -29,7 +29,7 @@ def _read(path: Path) -> tuple[list[str], np.ndarray]:
 
 def _wheel_travel(run_dir: Path, meta: dict) -> tuple[np.ndarray, np.ndarray]:
     """Reading times and each interval's (left, right) wheel travel in m."""
-    header, wh = _read(run_dir / "wheels.csv")
+    header, wh = read_rows(run_dir / "wheels.csv")
     r = meta["wheel_radius_m"]
     t = wh[:, 0]
     if "left_ticks" in header:
@@ -54,7 +54,7 @@ def _integrate(t: np.ndarray, ds: np.ndarray, heading: np.ndarray) -> np.ndarray
 def gyrodometry(run_dir: Path, rest_margin_s: float = 0.5) -> np.ndarray:
     """Rows ``t, x, y, yaw`` at the wheel readings, starting at the origin."""
     meta = json.loads((run_dir / "meta.json").read_text())
-    _, imu = _read(run_dir / "imu.csv")
+    _, imu = read_rows(run_dir / "imu.csv")
     t, d = _wheel_travel(run_dir, meta)
     first_move = t[1:][np.flatnonzero(np.any(d != 0, axis=1))[0]]
     rest = imu[:, 0] < first_move - rest_margin_s
@@ -76,7 +76,7 @@ def wheels_only(run_dir: Path) -> np.ndarray:
 
 def ape_and_end(est: np.ndarray, run_dir: Path) -> tuple[float, float]:
     """(APE RMSE, end error) in m of ``t, x, y, ...`` odom rows, first-pose aligned."""
-    _, gt = _read(run_dir / "ground_truth.csv")
+    _, gt = read_rows(run_dir / "ground_truth.csv")
     gt = gt[(gt[:, 0] >= est[0, 0]) & (gt[:, 0] <= est[-1, 0])]
     c, s = math.cos(gt[0, 3]), math.sin(gt[0, 3])
     x = gt[0, 1] + c * est[:, 1] - s * est[:, 2]

@@ -1,0 +1,35 @@
+"""Slopes: a ramp or a hilly floor does not bend the path.
+
+On an ideal chair (no sensor errors) whatever is left is the estimator's own
+handling of the slope: the heading rate of a tilted chair, gravity kept out of
+the forward acceleration, the wheels' travel projected onto the ground plane.
+"""
+
+from __future__ import annotations
+
+import pytest
+from baseline import ape_and_end, gyrodometry
+
+from chairodom.dataset import load_run
+from chairodom.metrics import trajectory_errors
+from chairodom.replay import replay_run
+from chairodom.sim import simulate
+
+
+@pytest.mark.parametrize(
+    ("route", "terrain"),
+    [("seed-rectangle", "ramp"), ("figure-eight", "hilly"), ("slalom", "hilly")],
+)
+def test_a_slope_does_not_bend_the_path(tmp_path, route: str, terrain: str) -> None:
+    """Millimetres over the route, as on a flat floor; the tilt-blind gyrodometry, which
+    takes the heading rate about the rest's vertical and the travel as horizontal, is
+    off by far more on the same data (measured: fused 0.3-0.7 mm, gyrodometry
+    6-113 mm; the accelerometer-only tilt filter of before gave 33 mm on the hills)."""
+    simulate(tmp_path / "run", route=route, seed=1, profile="ideal", terrain=terrain)
+    run = load_run(tmp_path / "run")
+    result = replay_run(run)
+    e = trajectory_errors(result.fused, run.truth.data)
+    gyro_ape, _ = ape_and_end(gyrodometry(tmp_path / "run"), tmp_path / "run")
+    assert e.ape_rmse_m < 0.003
+    assert e.end_error_m < 0.004
+    assert e.ape_rmse_m < 0.3 * gyro_ape, (e.ape_rmse_m, gyro_ape)
