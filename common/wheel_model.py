@@ -53,8 +53,7 @@ class WheelModelConfig:
     prior_turn_m: float = 0.05  # prior weight of the nominal track: one window of this
     prior_straight_m: float = 0.1  # ... and of equal radii: one window of this travel
     prior_rel: float = 1.0  # how far off the nominal track may be in turns (skid: B 2x)
-    turn_min_rad: float = 0.05  # a window turning more teaches the track width
-    straight_max_rad: float = 0.02  # ... turning less teaches the radius ratio
+    turn_min_rad: float = 0.05  # a window turning more counts towards ready_turn_rad
     ready_turn_rad: float = 1.5  # heading change seen before the model is trusted
     ready_windows: int = 10
     min_speed_m_s: float = 0.05  # slower windows do not enter the fit
@@ -72,18 +71,22 @@ class GyroWheelFit:
     """Online fit of ``dpsi = a d_r - b d_l`` over fixed windows.
 
     Written as ``2 dpsi = u (d_r - d_l) + w (d_r + d_l)`` with ``u = a + b = 2 / B``
-    and ``w = a - b`` (the radius asymmetry), each learnt where it shows: ``u``
-    in turns, ``w`` on straights. A joint least squares would also learn ``u``
-    from straights, where ``d_r - d_l`` is nothing but slip noise; with ``u``'s
-    wide prior that drags the track width anywhere. Each is an exponentially
-    weighted least-squares ratio, seeded by a weak prior.
+    and ``w = a - b`` (the radius asymmetry): one exponentially weighted recursive
+    least squares in ``(u, w)`` over every clean window, seeded by a weak prior,
+    the online twin of the batch fit (:mod:`.wheel_calibration`). Learning ``u``
+    in turns and ``w`` on straights separately, as an earlier version did,
+    confounds the two on routes of long arcs, where a wrong ``w`` explains part
+    of the turning: on DRIVE grass-2024-7-29-14h4s53 that settled at
+    B = 1.15 m where the whole-run fit finds 1.86 m; jointly, the ten Warthog
+    runs end within 2 % of the whole-run fit.
     """
 
     def __init__(self, track_width_m: float, cfg: WheelModelConfig | None = None) -> None:
         self.cfg = c = cfg or WheelModelConfig()
         u0 = 2.0 / track_width_m
-        self._uxx, self._uxz = c.prior_turn_m**2, c.prior_turn_m**2 * u0
-        self._wxx, self._wxz = c.prior_straight_m**2, 0.0
+        # Information matrix and vector of the least squares, the prior as one pseudo-row each.
+        self._axx, self._axy, self._ayy = c.prior_turn_m**2, 0.0, c.prior_straight_m**2
+        self._bx, self._by = c.prior_turn_m**2 * u0, 0.0
         self.u, self.w = u0, 0.0
         self.resid_var = c.prior_resid_rad**2  # per window, until measured
         self.windows = 0
@@ -145,18 +148,18 @@ class GyroWheelFit:
         if self.ready and e * e > 16.0 * (self.resid_var + (c.scrub_rel * y) ** 2):
             return  # an outlier the slip check missed: not evidence about geometry
         lam = self._lam
-        diff, fwd = d_r - d_l, d_r + d_l
+        x1, x2, z = d_r - d_l, d_r + d_l, 2.0 * y
+        self._axx = lam * self._axx + x1 * x1
+        self._axy = lam * self._axy + x1 * x2
+        self._ayy = lam * self._ayy + x2 * x2
+        self._bx = lam * self._bx + x1 * z
+        self._by = lam * self._by + x2 * z
+        det = self._axx * self._ayy - self._axy * self._axy
+        if det > 0.0:
+            self.u = (self._ayy * self._bx - self._axy * self._by) / det
+            self.w = (self._axx * self._by - self._axy * self._bx) / det
         if abs(y) >= c.turn_min_rad:
-            x, z = diff, 2.0 * y - self.w * fwd
-            self._uxx = lam * self._uxx + x * x
-            self._uxz = lam * self._uxz + x * z
-            self.u = self._uxz / self._uxx
             self.turned_rad += abs(y)
-        elif abs(y) <= c.straight_max_rad:
-            x, z = fwd, 2.0 * y - self.u * diff
-            self._wxx = lam * self._wxx + x * x
-            self._wxz = lam * self._wxz + x * z
-            self.w = self._wxz / self._wxx
         warm = self.windows - c.ready_windows // 2  # past the prior's worst guesses
         if warm >= 0:
             self.resid_var += max(0.05, 1.0 / (warm + 1)) * (e * e - self.resid_var)

@@ -25,10 +25,11 @@ MISSES = {
     "the wheels-only error (0.36 m) is too small for a 90 % margin (needs a scale calibration)",
     ("sim", 5, "end"): "wheels-only error is only 0.32 m on this draw (effective track near "
     "nominal); 6 cm fused, from the +0.28 % gyro scale error",
-    ("warthog", "asphalt-2024-9-25-12h8s57", "ape"): "4 % above gyrodometry (0.520 vs "
-    "0.500 m): the gyro-carried tilt adds 18 mm here (0.502 m with the accelerometer-only tilt "
-    "filter of before) and the slip check, which flags three episodes in this skid-steer's "
-    "turns, 2 mm; over the ten runs both lower the median APE ratio",
+    ("warthog", "asphalt-2024-9-25-12h8s57", "ape"): "2 % above gyrodometry (0.510 vs "
+    "0.500 m; 0.502 m before the gyro-carried tilt filter): until its first turns have taught "
+    "it the accelerometer's tilt offset the filter's up direction precesses in the turns, "
+    "which on this run costs about a centimetre; over the ten runs the same filter and the "
+    "joint wheel fit lowered the median APE ratio from 0.80 to 0.76",
     ("warthog", "grass-2024-8-8-16h19s23", "end"): "wheels-only end error is small by "
     "cancellation (10.5 m, APE 16.9 m); the fused 2.0 m over 269 m (0.75 %) is set by the "
     "wheels' distance scale (-1.4 %) and the gyro scale, which nothing here observes",
