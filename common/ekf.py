@@ -2,8 +2,8 @@
 
 State (named once, indexed by name):
 
-    x = [x, y, yaw, v, d, b_g, b_a, k_g]
-         m  m  rad  m/s m  rad/s m/s^2  1
+    x = [x, y, yaw, v, d, b_g, b_a, k_g, k_d]
+         m  m  rad  m/s m  rad/s m/s^2  1    1
 
 ``x, y, yaw``: base pose in the odom frame (REP-105); ``v``: forward speed;
 ``d``: forward travel since the start (the wheels' odometer, signed);
@@ -12,7 +12,11 @@ forward acceleration bias; ``k_g``: the gyro's residual scale error. Neither
 wheels nor rest observe ``k_g`` (the wheels' track width is only known
 against the gyro itself): it is there so that the heading's covariance grows
 with the angle turned, as its error does, and so that absolute poses, when
-there are any, can learn it.
+there are any, can learn it. ``k_d`` is the same for distance: the wheels'
+mean radius is known to a tape measure and a tyre's load (``v`` and ``d`` are
+in the wheels' units, the pose moves ``(1 + k_d)`` times as far); nothing on
+the chair observes it, but the position's covariance grows with the distance
+driven as its error does, and absolute poses learn it.
 
 Prediction runs at IMU rate with the IMU as the process input ``u = (w_m,
 a_m, c_p)``: heading rate, forward linear acceleration and ``cos(pitch)``
@@ -21,8 +25,8 @@ comes from the gyro by construction:
 
     w = (w_m - b_g)(1 + k_g)    a = a_m - b_a      s = (v + a dt/2) dt
     yaw' = yaw + w dt      v' = v + a dt          d' = d + s
-    x' = x + s c_p cos(yaw + w dt/2)
-    y' = y + s c_p sin(yaw + w dt/2)
+    x' = x + (1 + k_d) s c_p cos(yaw + w dt/2)
+    y' = y + (1 + k_d) s c_p sin(yaw + w dt/2)
 
 with ``F = df/dx`` and a process noise ``Q`` from the gyro's measured noise
 (yaw), an acceleration random walk (v), a small lateral skid (x, y) and the
@@ -71,11 +75,12 @@ class S(IntEnum):
     BG = 5
     BA = 6
     KG = 7
+    KD = 8
 
 
 N_STATE = len(S)
 # Plain-int aliases for the hot loops (numpy indexes an IntEnum at half the speed).
-X, Y, YAW, V, D, BG, BA, KG = (int(m) for m in S)
+X, Y, YAW, V, D, BG, BA, KG, KD = (int(m) for m in S)
 
 
 @dataclass(frozen=True)
@@ -95,6 +100,8 @@ class EkfNoise:
     init_acc_bias_m_s2: float = 0.2
     init_gyro_scale: float = 0.005  # a unit calibrated in scale; datasheet +-3 % untrimmed
     gyro_scale_rw_sqrt_s: float = 1e-6
+    init_distance_scale: float = 0.005  # the wheels' mean radius: tape, tyre pressure, load
+    distance_scale_rw_sqrt_s: float = 1e-6
     init_speed_m_s: float = 0.05
     gate_travel_chi2: float = 23.9  # 1 dof, p = 1e-6: only gross slips
     gate_pose_chi2: float = 21.1  # 3 dof, p = 1e-4: a wrong fix (reflection, mismatch)
@@ -113,6 +120,7 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         p0[S.BG] = n.init_gyro_bias_rad_s**2
         p0[S.BA] = n.init_acc_bias_m_s2**2
         p0[S.KG] = n.init_gyro_scale**2
+        p0[S.KD] = n.init_distance_scale**2
         self.P = np.diag(p0)
         self._eye = np.eye(N_STATE)
         self._F_move = np.eye(N_STATE)
@@ -135,13 +143,13 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         if hold:
             return  # at rest the pose and speed do not move
         x = self.x
-        _, _, yaw, v, _, bg, ba, kg = x[:, 0].tolist()
+        _, _, yaw, v, _, bg, ba, kg, kd = x[:, 0].tolist()
         w = (w_m - bg) * (1.0 + kg)
         a = a_m - ba
         s = (v + 0.5 * a * dt) * dt
         ym = yaw + 0.5 * w * dt
-        x[X, 0] += s * c_p * math.cos(ym)
-        x[Y, 0] += s * c_p * math.sin(ym)
+        x[X, 0] += s * (1.0 + kd) * c_p * math.cos(ym)
+        x[Y, 0] += s * (1.0 + kd) * c_p * math.sin(ym)
         x[YAW, 0] = yaw + w * dt
         x[V, 0] = v + a * dt
         x[D, 0] += s
@@ -157,24 +165,27 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
             self.F = self._eye
             Q = self._Q_hold
         else:
-            _, _, yaw, v, _, bg, ba, kg = self.x[:, 0].tolist()
+            _, _, yaw, v, _, bg, ba, kg, kd = self.x[:, 0].tolist()
             a = a_m - ba
             s = (v + 0.5 * a * dt) * dt
             wr = w_m - bg  # the rate before the scale correction
             ym = yaw + 0.5 * wr * (1.0 + kg) * dt
             c, sn = math.cos(ym) * c_p, math.sin(ym) * c_p
             hdt2 = 0.5 * dt * dt
+            k = 1.0 + kd
             self.F = F = self._F_move  # every entry off the unit diagonal is set below
-            F[X, YAW] = -sn * s
-            F[X, V] = c * dt
-            F[X, BG] = sn * s * 0.5 * dt * (1.0 + kg)
-            F[X, BA] = -c * hdt2
-            F[X, KG] = -sn * s * 0.5 * dt * wr
-            F[Y, YAW] = c * s
-            F[Y, V] = sn * dt
-            F[Y, BG] = -c * s * 0.5 * dt * (1.0 + kg)
-            F[Y, BA] = -sn * hdt2
-            F[Y, KG] = c * s * 0.5 * dt * wr
+            F[X, YAW] = -sn * s * k
+            F[X, V] = c * dt * k
+            F[X, BG] = sn * s * 0.5 * dt * (1.0 + kg) * k
+            F[X, BA] = -c * hdt2 * k
+            F[X, KG] = -sn * s * 0.5 * dt * wr * k
+            F[X, KD] = c * s
+            F[Y, YAW] = c * s * k
+            F[Y, V] = sn * dt * k
+            F[Y, BG] = -c * s * 0.5 * dt * (1.0 + kg) * k
+            F[Y, BA] = -sn * hdt2 * k
+            F[Y, KG] = c * s * 0.5 * dt * wr * k
+            F[Y, KD] = sn * s
             F[YAW, BG] = -dt * (1.0 + kg)
             F[YAW, KG] = wr * dt
             F[V, BA] = -dt
@@ -186,6 +197,7 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
             Q[V, V] = n.speed_rw_m_s_sqrt_s**2 * dt
         Q[BG, BG] = n.gyro_bias_rw_rad_s_sqrt_s**2 * dt
         Q[BA, BA] = n.acc_bias_rw_m_s2_sqrt_s**2 * dt
+        Q[KD, KD] = n.distance_scale_rw_sqrt_s**2 * dt
         self.Q = Q
         self.predict(u=(dt, w_m, a_m, c_p, hold))
 
@@ -234,9 +246,9 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         changed since).
         """
         x = self.x
-        yaw = x[YAW, 0]
-        x[X, 0] += delta_m * math.cos(yaw)
-        x[Y, 0] += delta_m * math.sin(yaw)
+        yaw, k = x[YAW, 0], 1.0 + x[KD, 0]
+        x[X, 0] += delta_m * k * math.cos(yaw)
+        x[Y, 0] += delta_m * k * math.sin(yaw)
         x[D, 0] += delta_m
 
     def update_pose(
@@ -254,13 +266,15 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         Returns the fix's squared Mahalanobis distance, or None if it was gated out.
         """
         x = self.x
-        yaw, v = x[YAW, 0], x[V, 0]
+        yaw, k = x[YAW, 0], 1.0 + x[KD, 0]
+        v = k * x[V, 0]  # over ground
         c, sn = math.cos(yaw), math.sin(yaw)
         rows = [0, 1, 2] if use_yaw else [0, 1]
         hx = np.array([x[X, 0] - v * lead_s * c, x[Y, 0] - v * lead_s * sn, yaw - w_now * lead_s])
         H = np.zeros((3, N_STATE))
-        H[0, X], H[0, YAW], H[0, V] = 1.0, v * lead_s * sn, -lead_s * c
-        H[1, Y], H[1, YAW], H[1, V] = 1.0, -v * lead_s * c, -lead_s * sn
+        H[0, X], H[0, YAW], H[0, V] = 1.0, v * lead_s * sn, -lead_s * c * k
+        H[1, Y], H[1, YAW], H[1, V] = 1.0, -v * lead_s * c, -lead_s * sn * k
+        H[0, KD], H[1, KD] = -x[V, 0] * lead_s * c, -x[V, 0] * lead_s * sn
         H[2, YAW] = 1.0
         H, R = H[rows], np.asarray(cov, dtype=float)[np.ix_(rows, rows)]
         y = np.asarray(z, dtype=float)[rows] - hx[rows]

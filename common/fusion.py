@@ -266,6 +266,9 @@ class FusionEngine:
             "turned_rad": fit.turned_rad,
             "ready": fit.ready,
             "slip_episodes": mon.episodes,
+            # The EKF's scale states: 1 unless absolute poses have taught them.
+            "gyro_scale": 1.0 + self.ekf.x[S.KG, 0].item(),
+            "distance_scale": 1.0 + self.ekf.x[S.KD, 0].item(),
         }
 
     def _track_wheel_acceleration(self, w: WheelOdometry) -> None:

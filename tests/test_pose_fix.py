@@ -50,7 +50,8 @@ def rectangle(tmp_path_factory) -> tuple[Path, float, float]:
 
 def test_fixes_cut_the_drift_of_a_ten_minute_run(tmp_path) -> None:
     """Ten minutes of driving (0.3 m APE from the odometry alone); a fix every 10 s
-    with 5 cm and 2 deg of noise holds it to a few centimetres, every fix used."""
+    with 5 cm and 2 deg of noise holds it to a few centimetres, every fix used, and
+    the filter learns the wheels' distance scale and the gyro's scale from them."""
     simulate(tmp_path / "long", route="long", seed=2, profile="typical")
     run = load_run(tmp_path / "long")
     alone = replay_run(run)
@@ -62,6 +63,14 @@ def test_fixes_cut_the_drift_of_a_ten_minute_run(tmp_path) -> None:
     assert ape_alone > 0.2
     assert ape_fixed < 0.3 * ape_alone, (ape_alone, ape_fixed)
     assert fixed.counts["fusion"]["engine_pose"] == len(rows)
+    # The fixes teach the scales nothing on the chair observes (measured: distance
+    # 0.9966 for a true 0.9973, gyro 1.0038 for a z gyro reading 0.9962 of the truth).
+    truth = run.meta.extra["simulation"]["truth"]
+    r_true = 0.5 * (truth["wheel_radius_left_m"] + truth["wheel_radius_right_m"])
+    learnt = fixed.wheel_model
+    assert abs(learnt["distance_scale"] - r_true / run.meta.wheel_radius_m) < 0.002
+    assert abs(learnt["gyro_scale"] * truth["gyro_scale"][2] - 1.0) < 0.002
+    assert alone.wheel_model["distance_scale"] == 1.0  # nothing to learn it from alone
 
 
 def test_a_wrong_fix_is_gated_and_the_others_still_help(tmp_path, rectangle) -> None:
