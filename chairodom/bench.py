@@ -20,10 +20,14 @@ import numpy as np
 __all__ = ["bare_filterpy_step_s", "bench_replay"]
 
 
-def bare_filterpy_step_s(steps: int, dim_x: int = 7) -> float:
-    """Seconds per predict+update of a plain filterpy EKF (best of 3)."""
+def bare_filterpy_step_s(steps: int, dim_x: int | None = None) -> float:
+    """Seconds per predict+update of a plain filterpy EKF (best of 3), by default of the
+    odometry EKF's state size."""
     from filterpy.kalman import ExtendedKalmanFilter
 
+    from chairodom.common.ekf import N_STATE
+
+    dim_x = dim_x or N_STATE
     f = ExtendedKalmanFilter(dim_x=dim_x, dim_z=1)
     f.Q = np.eye(dim_x) * 1e-6
     H = np.zeros((1, dim_x))

@@ -81,6 +81,17 @@ class S(IntEnum):
 N_STATE = len(S)
 # Plain-int aliases for the hot loops (numpy indexes an IntEnum at half the speed).
 X, Y, YAW, V, D, BG, BA, KG, KD = (int(m) for m in S)
+# The Jacobian's entries off the unit diagonal and the process noise's diagonal, as
+# indices into the flattened matrices (one numpy call sets them all).
+_F_AT = np.array(
+    [r * N_STATE + c for r, c in (
+        *((X, j) for j in (YAW, V, BG, BA, KG, KD)),
+        *((Y, j) for j in (YAW, V, BG, BA, KG, KD)),
+        (YAW, BG), (YAW, KG), (V, BA), (D, V), (D, BA),
+    )]
+)  # fmt: skip
+_Q_BIAS = np.array([i * (N_STATE + 1) for i in (BG, BA, KG, KD)])
+_Q_ALL = np.array([i * (N_STATE + 1) for i in (X, Y, YAW, V, BG, BA, KG, KD)])
 
 
 @dataclass(frozen=True)
@@ -161,9 +172,16 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         acceleration ``a_m`` (m/s^2) and ``c_p = cos(pitch)``; ``hold``: the chair is
         known still, only the biases wander."""
         n = self.noise
+        q_bias = [
+            n.gyro_bias_rw_rad_s_sqrt_s**2 * dt,
+            n.acc_bias_rw_m_s2_sqrt_s**2 * dt,
+            n.gyro_scale_rw_sqrt_s**2 * dt,
+            n.distance_scale_rw_sqrt_s**2 * dt,
+        ]
         if hold:
             self.F = self._eye
             Q = self._Q_hold
+            Q.reshape(-1)[_Q_BIAS] = q_bias
         else:
             _, _, yaw, v, _, bg, ba, kg, kd = self.x[:, 0].tolist()
             a = a_m - ba
@@ -173,33 +191,36 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
             c, sn = math.cos(ym) * c_p, math.sin(ym) * c_p
             hdt2 = 0.5 * dt * dt
             k = 1.0 + kd
-            self.F = F = self._F_move  # every entry off the unit diagonal is set below
-            F[X, YAW] = -sn * s * k
-            F[X, V] = c * dt * k
-            F[X, BG] = sn * s * 0.5 * dt * (1.0 + kg) * k
-            F[X, BA] = -c * hdt2 * k
-            F[X, KG] = -sn * s * 0.5 * dt * wr * k
-            F[X, KD] = c * s
-            F[Y, YAW] = c * s * k
-            F[Y, V] = sn * dt * k
-            F[Y, BG] = -c * s * 0.5 * dt * (1.0 + kg) * k
-            F[Y, BA] = -sn * hdt2 * k
-            F[Y, KG] = c * s * 0.5 * dt * wr * k
-            F[Y, KD] = sn * s
-            F[YAW, BG] = -dt * (1.0 + kg)
-            F[YAW, KG] = wr * dt
-            F[V, BA] = -dt
-            F[D, V] = dt
-            F[D, BA] = -hdt2
+            g = 0.5 * dt * (1.0 + kg) * k
+            self.F = F = self._F_move
+            F.reshape(-1)[_F_AT] = [  # every entry off the unit diagonal, in _F_AT's order
+                -sn * s * k, c * dt * k, sn * s * g, -c * hdt2 * k, -sn * s * 0.5 * dt * wr * k,
+                c * s,
+                c * s * k, sn * dt * k, -c * s * g, -sn * hdt2 * k, c * s * 0.5 * dt * wr * k,
+                sn * s,
+                -dt * (1.0 + kg), wr * dt, -dt, dt, -hdt2,
+            ]  # fmt: skip
             Q = self._Q_move
-            Q[X, X] = Q[Y, Y] = n.pos_rw_m_sqrt_s**2 * dt
-            Q[YAW, YAW] = (n.gyro_noise_rad_s * dt) ** 2
-            Q[V, V] = n.speed_rw_m_s_sqrt_s**2 * dt
-        Q[BG, BG] = n.gyro_bias_rw_rad_s_sqrt_s**2 * dt
-        Q[BA, BA] = n.acc_bias_rw_m_s2_sqrt_s**2 * dt
-        Q[KD, KD] = n.distance_scale_rw_sqrt_s**2 * dt
+            q_xy = n.pos_rw_m_sqrt_s**2 * dt
+            Q.reshape(-1)[_Q_ALL] = [
+                q_xy,
+                q_xy,
+                (n.gyro_noise_rad_s * dt) ** 2,
+                n.speed_rw_m_s_sqrt_s**2 * dt,
+                *q_bias,
+            ]
         self.Q = Q
         self.predict(u=(dt, w_m, a_m, c_p, hold))
+
+    def predict(
+        self, u: tuple[float, float, float, float, bool] = (0.0, 0.0, 0.0, 1.0, False)
+    ) -> None:
+        """filterpy's ``predict`` without its copies of the prior, which nothing here reads."""
+        self.predict_x(u)
+        if u[4]:
+            self.P = self.P + self.Q  # at rest F is the identity
+        else:
+            self.P = self.F @ self.P @ self.F.T + self.Q
 
     # -- measurements ---------------------------------------------------------------
     def update_scalar(self, z: float, hx: float, H: np.ndarray, r: float) -> None:
