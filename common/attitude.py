@@ -21,10 +21,10 @@ measures ``u + beta``), starting from the calibration's knowledge that
 observable; without it, carrying the tilt with the gyro precessed it in
 every turn.
 
-The Kalman step runs every ``update_period_s`` (default 0.1 s) on the
-accelerometer directions averaged over the interval (carried along with
-``u`` to its end), with the interval's rotation for the covariance; per
-sample only ``u`` is rotated.
+The Kalman step runs every ``update_period_s`` (default 0.25 s) on the
+accelerometer directions averaged over the interval against the ``u`` of
+the same samples, with the interval's rotation for the covariance; per
+sample only ``u`` is rotated (plain floats: this runs at IMU rate).
 
 Measured against the accelerometer low-pass it replaces (tau 2 s, frozen in
 turns): on the ideal simulated figure-eight over a hilly floor the pitch error
@@ -57,11 +57,7 @@ class TiltConfig:
     gyro_walk_rad_sqrt_s: float = 2e-3  # how fast the gyro-carried tilt loses certainty
     offset_sigma_rad: float = 0.02  # prior on the accelerometer's tilt offset (20 mg)
     offset_walk_rad_sqrt_s: float = 1e-5  # the accelerometer bias drifts with temperature
-    update_period_s: float = 0.1
-
-
-def _cross(a: Vec3, b: Vec3) -> Vec3:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    update_period_s: float = 0.25
 
 
 def _rotation(theta: np.ndarray) -> np.ndarray:
@@ -97,11 +93,14 @@ class TiltFilter:
         I3 = np.eye(3)
         # u + beta is known (the rest reading); each alone is uncertain by the offset prior.
         self.P = np.block([[(s2 + eps) * I3, -s2 * I3], [-s2 * I3, (s2 + eps) * I3]])
-        self._m = [0.0, 0.0, 0.0]  # accelerometer directions x dt, carried to the present
+        self._m = [0.0, 0.0, 0.0]  # accelerometer directions x dt since the last step
+        self._um = [0.0, 0.0, 0.0]  # ... and u x dt at the same samples
         self._m_dt = 0.0
         self._theta = [0.0, 0.0, 0.0]  # rotation since the last Kalman step (rad)
         self._since = 0.0
         self._level = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        self._beta_x = 0.0
+        self._u_level: Vec3 | None = None  # level(u), cached until u changes
 
     def start(self, f: Vec3) -> Vec3:
         """First sample: the up direction is the specific force's."""
@@ -110,18 +109,19 @@ class TiltFilter:
         return self.u
 
     def propagate(self, dt: float, w: Vec3) -> Vec3:
-        """Carry ``u`` (and the pending accelerometer sum) through ``dt`` at rate ``w``."""
-        u = self.u or (0.0, 0.0, 1.0)
-        c = _cross(w, u)
-        ux, uy, uz = u[0] - c[0] * dt, u[1] - c[1] * dt, u[2] - c[2] * dt
-        n = math.sqrt(ux * ux + uy * uy + uz * uz)
-        self.u = (ux / n, uy / n, uz / n)
-        if self._m_dt > 0.0:
-            m = self._m
-            c = _cross(w, (m[0], m[1], m[2]))
-            self._m = [m[0] - c[0] * dt, m[1] - c[1] * dt, m[2] - c[2] * dt]
+        """Carry ``u`` through ``dt`` at rate ``w`` (rad/s, base axes): ``du/dt = -w x u``."""
+        ux, uy, uz = self.u or (0.0, 0.0, 1.0)
+        wx, wy, wz = w
+        nx = ux - (wy * uz - wz * uy) * dt
+        ny = uy - (wz * ux - wx * uz) * dt
+        nz = uz - (wx * uy - wy * ux) * dt
+        k = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
+        self.u = (nx * k, ny * k, nz * k)
+        self._u_level = None
         th = self._theta
-        self._theta = [th[0] + w[0] * dt, th[1] + w[1] * dt, th[2] + w[2] * dt]
+        th[0] += wx * dt
+        th[1] += wy * dt
+        th[2] += wz * dt
         self._since += dt
         if self._since >= self.cfg.update_period_s:
             self._kalman_step()
@@ -135,8 +135,13 @@ class TiltFilter:
         if not 0.5 * self.g < n < 1.5 * self.g:  # a knock, free fall or a bad sample
             return
         k = dt / n
-        m = self._m
-        self._m = [m[0] + fx * k, m[1] + fy * k, m[2] + fz * k]
+        m, um, u = self._m, self._um, self.u or (0.0, 0.0, 1.0)
+        m[0] += fx * k
+        m[1] += fy * k
+        m[2] += fz * k
+        um[0] += u[0] * dt
+        um[1] += u[1] * dt
+        um[2] += u[2] * dt
         self._m_dt += dt
 
     def _kalman_step(self) -> None:
@@ -150,11 +155,12 @@ class TiltFilter:
         if self._m_dt > 0.5 * T:
             u = np.array(self.u)
             z = np.array(self._m) / self._m_dt
+            u_seen = np.array(self._um) / self._m_dt  # u when the accelerometer looked
             r = (cfg.gyro_walk_rad_sqrt_s * cfg.tau_s) ** 2 / self._m_dt
             Pz = P[:3, :3] + P[:3, 3:] + P[3:, :3] + P[3:, 3:]  # H P H^T, H = [I I]
             PHt = np.vstack([P[:3, :3] + P[:3, 3:], P[3:, :3] + P[3:, 3:]])
             K = PHt @ np.linalg.inv(Pz + r * np.eye(3))
-            dx = K @ (z - u - self.beta)
+            dx = K @ (z - u_seen - self.beta)
             u = u + dx[:3]
             u /= np.linalg.norm(u)
             self.u = (float(u[0]), float(u[1]), float(u[2]))
@@ -162,7 +168,9 @@ class TiltFilter:
             self.P = P - K @ PHt.T
             self.P = 0.5 * (self.P + self.P.T)
             self._level = _levelling(self.beta)
-        self._m, self._m_dt = [0.0, 0.0, 0.0], 0.0
+            self._beta_x = float(self.beta[0])
+            self._u_level = None
+        self._m, self._um, self._m_dt = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.0
         self._theta, self._since = [0.0, 0.0, 0.0], 0.0
 
     def level(self, v: Vec3) -> Vec3:
@@ -178,12 +186,18 @@ class TiltFilter:
         x, y, z = v
         return (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z)
 
+    def level_up(self) -> Vec3:
+        """``level(u)``: the world's up direction in the levelled base frame."""
+        if self._u_level is None:
+            self._u_level = self.level(self.u or (0.0, 0.0, 1.0))
+        return self._u_level
+
     def gravity_x(self) -> float:
         """The accelerometer's own up direction, x component: what gravity adds to
         its forward axis, offset included (``u_x + beta_x``)."""
-        return (self.u or (0.0, 0.0, 1.0))[0] + float(self.beta[0])
+        return (self.u or (0.0, 0.0, 1.0))[0] + self._beta_x
 
     def roll_pitch(self) -> tuple[float, float]:
         """The chair's roll and pitch (rad), levelled (see :meth:`level`)."""
-        ux, uy, uz = self.level(self.u or (0.0, 0.0, 1.0))
+        ux, uy, uz = self.level_up()
         return math.atan2(uy, uz), math.atan2(-ux, math.hypot(uy, uz))

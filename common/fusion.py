@@ -145,13 +145,13 @@ class FusionEngine:
         fm = (0.5 * (f[0] + pf[0]), 0.5 * (f[1] + pf[1]), 0.5 * (f[2] + pf[2]))
         v = self.ekf.x[S.V, 0].item()
         wz = wm[2] - bg
-        u = self.tilt.propagate(dt, (wm[0], wm[1], wz))
+        self.tilt.propagate(dt, (wm[0], wm[1], wz))
         # Turning, or just out of a turn: the IMU, off the turn centre, feels a centripetal and
         # a tangential acceleration (an unknown lever arm) that would pass for tilt.
         self._calm_s = self._calm_s + dt if abs(wz) <= self.cfg.tilt_max_turn_rate_rad_s else 0.0
         if self._calm_s >= self.cfg.tilt_calm_s:
             self.tilt.observe(dt, fm, self._a_wheel, v * wz)
-        _, uy, uz = self.tilt.level(u)
+        _, uy, uz = self.tilt.level_up()
         _, wy, wzl = self.tilt.level(wm)
         c2 = uy * uy + uz * uz  # cos^2(pitch)
         w_v = (wy * uy + wzl * uz) / c2  # heading rate, seed eq. 2.7
