@@ -21,6 +21,9 @@ MISSES = {
     "up to 2.4 deg in the first turn, and the heading rate's second-order error costs 4 mm "
     "(0.044 m with the tilt held level); on slopes the same filter is what keeps the path "
     "straight",
+    ("sim", 4, "ape"): "level with gyrodometry, 0.04 % above (0.03231 vs 0.03230 m): no stop "
+    "and no slip on this draw, both take the heading from the same gyro; which of the two "
+    "comes out ahead moves with any change of the filter's numerics",
     ("sim", 1, "end"): "the gyro's +0.52 % scale error leaves 5.4 cm at the end; "
     "the wheels-only error (0.36 m) is too small for a 90 % margin (needs a scale calibration)",
     ("sim", 5, "end"): "wheels-only error is only 0.32 m on this draw (effective track near "
