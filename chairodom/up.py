@@ -162,8 +162,9 @@ def run_up(o: UpOptions) -> UpResult:
         src = ["--source", o.source, "--speed", repr(o.speed), "--start-at", "wait"]
         sim = ["--sim-route", o.sim_route, "--sim-seed", str(o.sim_seed)]
         laps = ["--laps", str(o.laps)] if o.laps is not None else []
-        sources = [imu_service_name(i) for i in imus] + ["encoder"]
-        for i, name in zip(imus, sources, strict=False):
+        imu_names = [imu_service_name(i) for i in imus]
+        sources = [*imu_names, "encoder"]
+        for i, name in zip(imus, imu_names, strict=True):
             sup.start(
                 name,
                 [

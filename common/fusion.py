@@ -11,9 +11,10 @@ the state.
 Per IMU sample (trapezoid of this and the previous sample):
 
 1. the tilt filter (:mod:`.attitude`) carries the up direction ``u`` with the
-   gyro and corrects it slowly with gravity, except while the chair turns,
-   when the IMU, wherever it sits off the turn centre (an unknown lever
-   arm), feels a centripetal acceleration that would pass for tilt;
+   gyro and corrects it slowly with gravity, except while the chair turns and
+   just after, when the IMU, wherever it sits off the turn centre (an unknown
+   lever arm), feels centripetal and tangential accelerations that would pass
+   for tilt;
 2. the EKF predicts with the heading rate (the seed's eq. 2.7, the Euler yaw
    rate ``(w_y sin(roll) + w_z cos(roll)) / cos(pitch)``, which is what a
    tilted chair's heading does, unlike the base z rate or the rate about the
