@@ -28,6 +28,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -113,6 +114,10 @@ class BusOptions:
     chair: str = "chair0"
     lease_ms: int = 1000  # a vanished process shows on its liveliness key after ~1 s
     extra: dict[str, Any] = field(default_factory=dict)  # raw Zenoh config, merged last
+    # A Zenoh configuration file to start from (``chairodom secure init`` writes them: TLS,
+    # user and password); its endpoints count unless ``connect``/``listen`` are given.
+    config: Path | None = None
+    connect_timeout_ms: int = -1  # -1: wait for the router however long it takes
 
     @property
     def keys(self) -> Keys:
@@ -120,9 +125,37 @@ class BusOptions:
 
 
 def zenoh_config(opts: BusOptions) -> zenoh.Config:
-    """A Zenoh configuration: no multicast scouting, explicit endpoints, quick reconnects."""
+    """A Zenoh configuration: no multicast scouting, explicit endpoints, quick reconnects;
+    on top of ``opts.config`` when there is one."""
     if opts.mode not in ("client", "peer", "router"):
         raise ConfigError(f"mode must be client, peer or router, got {opts.mode!r}")
+    cfg = _settings(opts)
+    try:
+        if opts.config is None:
+            return zenoh.Config.from_json5(json.dumps(cfg))
+        base = zenoh.Config.from_file(str(opts.config))
+        for path, value in _leaves(cfg):
+            try:
+                base.insert_json5(path, json.dumps(value))
+            except zenoh.ZError as err:
+                raise zenoh.ZError(f"{path}: {err}") from err
+        return base
+    except zenoh.ZError as err:
+        where = f" ({opts.config})" if opts.config else ""
+        raise ConfigError(f"invalid Zenoh configuration{where}: {err}") from err
+
+
+def _leaves(cfg: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """``{"a": {"b": 1}}`` as ``("a/b", 1)``: inserted one by one, a file's other keys stay."""
+    for k, v in cfg.items():
+        path = f"{prefix}{k}"
+        if isinstance(v, dict) and v and k != "retry":  # retry: an optional block, set whole
+            yield from _leaves(v, path + "/")
+        else:
+            yield path, v
+
+
+def _settings(opts: BusOptions) -> dict[str, Any]:
     cfg: dict[str, Any] = {
         "mode": opts.mode,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
@@ -133,19 +166,17 @@ def zenoh_config(opts: BusOptions) -> zenoh.Config:
             "shared_memory": {"enabled": False},
         },
     }
-    if opts.connect and opts.mode != "router":
+    if opts.mode != "router" and (opts.connect or opts.config):
         cfg["connect"] = {
-            "endpoints": list(opts.connect),
-            "timeout_ms": -1,  # a service started before the router waits for it
+            "timeout_ms": opts.connect_timeout_ms,  # -1: started before the router, it waits
             "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5},
         }
+        if opts.connect:
+            cfg["connect"]["endpoints"] = list(opts.connect)
     if opts.listen:
         cfg["listen"] = {"endpoints": list(opts.listen)}
     cfg.update(opts.extra)
-    try:
-        return zenoh.Config.from_json5(json.dumps(cfg))
-    except zenoh.ZError as err:
-        raise ConfigError(f"invalid Zenoh configuration: {err}") from err
+    return cfg
 
 
 @contextmanager
@@ -154,7 +185,7 @@ def open_session(opts: BusOptions) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(zenoh_config(opts))
     except zenoh.ZError as err:
-        where = ", ".join(opts.listen or opts.connect)
+        where = ", ".join(opts.listen or opts.connect) or str(opts.config)
         raise ConfigError(f"cannot open a Zenoh session on {where}: {err}") from err
     try:
         yield session

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -103,8 +104,10 @@ def _bus(args: argparse.Namespace, mode: str = "client") -> BusOptions:
     from chairodom.bus import DEFAULT_ENDPOINT, BusOptions
 
     sys.setswitchinterval(0.0005)
+    config = getattr(args, "zenoh_config", None)
+    default = [] if config else [DEFAULT_ENDPOINT]  # a config file names its own endpoints
     return BusOptions(
-        connect=tuple(args.connect or [DEFAULT_ENDPOINT]), chair=args.chair, mode=mode
+        connect=tuple(args.connect or default), chair=args.chair, mode=mode, config=config
     )
 
 
@@ -123,7 +126,26 @@ def _start_at(text: str | None) -> tuple[float | None, bool]:
 def _router(args: argparse.Namespace) -> int:
     from chairodom.router import run_router
 
-    return run_router(tuple(args.listen or [DEFAULT_LISTEN]))
+    listen = args.listen or ([] if args.zenoh_config else [DEFAULT_LISTEN])
+    return run_router(tuple(listen), config=args.zenoh_config)
+
+
+def _secure(args: argparse.Namespace) -> int:
+    from chairodom.secure import init_secure
+
+    hosts = [h for spec in args.host or [] for h in spec.split(",")]
+    f = init_secure(
+        args.dir, hosts, tls_port=args.tls_port, plain_port=args.plain_port, force=args.force
+    )
+    print(
+        f"wrote {f.directory}: CA, router certificate (localhost, 127.0.0.1"
+        f"{', ' + ', '.join(hosts) if hosts else ''}), users chair and viewer\n"
+        f"  router:          chairodom router --config {f.router_config}\n"
+        f"  chair services:  --config {f.chair_config}\n"
+        f"  laptop (viewer): copy {f.ca} and {f.viewer_config}, then "
+        f"chairodom watch --config viewer.json5"
+    )
+    return 0
 
 
 def _source(args: argparse.Namespace) -> SourceOptions:
@@ -359,6 +381,15 @@ def _parser() -> argparse.ArgumentParser:
             help="router endpoint, e.g. tcp/192.168.1.20:7447 (default loopback)",
         )
         sp.add_argument("--chair", default="chair0", help="chair id in the key expressions")
+        sp.add_argument(
+            "--config",
+            dest="zenoh_config",
+            type=Path,
+            metavar="FILE",
+            default=os.environ.get("CHAIRODOM_ZENOH_CONFIG") or None,
+            help="Zenoh client configuration (chairodom secure init writes them; "
+            "default $CHAIRODOM_ZENOH_CONFIG)",
+        )
 
     def source_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--source", default="sim", help="sim, replay:DATASET_DIR or bus")
@@ -379,8 +410,30 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         metavar="ENDPOINT",
         default=None,
-        help=f"default {DEFAULT_LISTEN}",
+        help=f"default {DEFAULT_LISTEN} (with --config: the file's)",
     )
+    sp.add_argument(
+        "--config",
+        dest="zenoh_config",
+        type=Path,
+        metavar="FILE",
+        default=os.environ.get("CHAIRODOM_ROUTER_CONFIG") or None,
+        help="Zenoh router configuration, e.g. the secure one of chairodom secure init "
+        "(default $CHAIRODOM_ROUTER_CONFIG)",
+    )
+
+    sp = add("secure", _secure, "Create TLS certificates, users and access control.")
+    sp.add_argument("action", choices=["init"])
+    sp.add_argument("dir", type=Path, metavar="DIR")
+    sp.add_argument(
+        "--host",
+        action="append",
+        metavar="NAME",
+        help="a name or address the laptop reaches the chair by (repeatable or comma list)",
+    )
+    sp.add_argument("--tls-port", type=int, default=7448)
+    sp.add_argument("--plain-port", type=int, default=7447, help="plain TCP, loopback only")
+    sp.add_argument("--force", action="store_true", help="replace an existing CA")
 
     sp = add("imu", _imu, "IMU service: source -> sensors/imu/*, calibrated -> imu/*.")
     bus_args(sp)
