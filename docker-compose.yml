@@ -9,6 +9,11 @@
 # 7447 (see README: "The laptop"). CHAIR sets the key prefix wheelchair/{CHAIR}/...
 # The router is ours (`chairodom router`, the same binary the tests run); the official
 # eclipse/zenoh:1.10.2 image would do as well, with scouting off in its config.
+#
+# Secure mode (TLS, passwords, a laptop that can watch but not publish):
+#   chairodom secure init config/secure --host <the chair's name on the Wi-Fi> \
+#       --files-at /etc/chairodom/secure
+#   docker compose --env-file config/secure/compose.env --profile hardware up
 
 x-chairodom: &chairodom
   build: .
@@ -16,6 +21,7 @@ x-chairodom: &chairodom
   restart: unless-stopped
   environment:
     PYTHONUNBUFFERED: "1"
+    CHAIRODOM_ZENOH_CONFIG: "${CHAIRODOM_ZENOH_CONFIG:-}"   # secure mode: the chair's client config
   volumes:
     - ${CHAIRODOM_CONFIG:-./config}:/etc/chairodom:ro   # calibration.json, meta.json
   depends_on: [router]
@@ -24,20 +30,23 @@ services:
   router:
     <<: *chairodom
     depends_on: []
-    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    environment:
+      PYTHONUNBUFFERED: "1"
+      CHAIRODOM_ROUTER_CONFIG: "${CHAIRODOM_ROUTER_CONFIG:-}"   # secure mode: TLS, users, ACL
+    command: ["router", "--listen", "${CHAIRODOM_LISTEN:-tcp/0.0.0.0:7447}"]
     ports:
-      - "${ROUTER_PORT:-7447}:7447"
+      - "${ROUTER_PORT:-7447}:${CHAIRODOM_PORT:-7447}"
 
   fusion:
     <<: *chairodom
-    command: ["fusion", "--connect", "tcp/router:7447", "--chair", "${CHAIR:-chair0}"]
+    command: ["fusion", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}"]
 
   imu:
     <<: *chairodom
     profiles: ["hardware"]
     devices: ["/dev/i2c-${I2C_BUS:-1}:/dev/i2c-${I2C_BUS:-1}"]
     group_add: ["${I2C_GID:-998}"]   # the host's i2c group id: getent group i2c
-    command: ["imu", "--connect", "tcp/router:7447", "--chair", "${CHAIR:-chair0}",
+    command: ["imu", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}",
               "--source", "mpu9250", "--i2c-bus", "${I2C_BUS:-1}",
               "--address", "${IMU_ADDRESS:-0x68}", "--rate", "${IMU_RATE:-100}",
               "--calibration", "/etc/chairodom/calibration.json"]
@@ -47,7 +56,7 @@ services:
     profiles: ["hardware"]
     devices: ["${ENCODER_PORT:-/dev/ttyACM0}:/dev/ttyACM0"]
     group_add: ["${DIALOUT_GID:-20}"]   # the host's dialout group id
-    command: ["encoder", "--connect", "tcp/router:7447", "--chair", "${CHAIR:-chair0}",
+    command: ["encoder", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}",
               "--source", "serial", "--port", "/dev/ttyACM0",
               "--meta", "/etc/chairodom/meta.json"]
 
@@ -56,20 +65,20 @@ services:
     profiles: ["hardware-gpio"]
     devices: ["${GPIO_CHIP:-/dev/gpiochip0}:/dev/gpiochip0"]
     group_add: ["${GPIO_GID:-997}"]   # the host's gpio group id
-    command: ["encoder", "--connect", "tcp/router:7447", "--chair", "${CHAIR:-chair0}",
+    command: ["encoder", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}",
               "--source", "gpio", "--chip", "/dev/gpiochip0",
               "--lines", "${GPIO_LINES:-17,27,22,23}", "--meta", "/etc/chairodom/meta.json"]
 
   imu-sim:
     <<: *chairodom
     profiles: ["sim"]
-    command: ["imu", "--connect", "tcp/router:7447", "--chair", "${CHAIR:-chair0}",
+    command: ["imu", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}",
               "--source", "sim", "--sim-route", "${SIM_ROUTE:-seed-rectangle}"]
 
   encoder-sim:
     <<: *chairodom
     profiles: ["sim"]
-    command: ["encoder", "--connect", "tcp/router:7447", "--chair", "${CHAIR:-chair0}",
+    command: ["encoder", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}",
               "--source", "sim", "--sim-route", "${SIM_ROUTE:-seed-rectangle}"]
 
   recorder:
@@ -77,7 +86,7 @@ services:
     profiles: ["record"]
     volumes:
       - ${RECORDINGS:-./recordings}:/data
-    command: ["record", "/data/chair.rec", "--connect", "tcp/router:7447",
+    command: ["record", "/data/chair.rec", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}",
               "--chair", "${CHAIR:-chair0}"]
 
   evaluate:

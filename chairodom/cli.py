@@ -135,15 +135,21 @@ def _secure(args: argparse.Namespace) -> int:
 
     hosts = [h for spec in args.host or [] for h in spec.split(",")]
     f = init_secure(
-        args.dir, hosts, tls_port=args.tls_port, plain_port=args.plain_port, force=args.force
+        args.dir,
+        hosts,
+        tls_port=args.tls_port,
+        plain_port=args.plain_port,
+        force=args.force,
+        files_at=args.files_at,
     )
     print(
-        f"wrote {f.directory}: CA, router certificate (localhost, 127.0.0.1"
+        f"wrote {f.directory}: CA, router certificate (localhost, 127.0.0.1, router"
         f"{', ' + ', '.join(hosts) if hosts else ''}), users chair and viewer\n"
         f"  router:          chairodom router --config {f.router_config}\n"
         f"  chair services:  --config {f.chair_config}\n"
         f"  laptop (viewer): copy {f.ca} and {f.viewer_config}, then "
-        f"chairodom watch --config viewer.json5"
+        f"chairodom watch --config viewer.json5\n"
+        f"  docker compose:  docker compose --env-file {f.directory / 'compose.env'} ..."
     )
     return 0
 
@@ -239,6 +245,7 @@ def _up(args: argparse.Namespace) -> int:
         imu_rate_hz=args.imu_rate,
         wheel_rate_hz=args.wheel_rate,
         verbose=args.verbose,
+        secure=args.secure,
     )
     if args.evaluate and not args.record:
         raise ChairodomError("--evaluate needs --record FILE (it scores what the bus carried)")
@@ -434,6 +441,11 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--tls-port", type=int, default=7448)
     sp.add_argument("--plain-port", type=int, default=7447, help="plain TCP, loopback only")
     sp.add_argument("--force", action="store_true", help="replace an existing CA")
+    sp.add_argument(
+        "--files-at",
+        metavar="DIR",
+        help="where the processes will see DIR (in a container: /etc/chairodom/secure)",
+    )
 
     sp = add("imu", _imu, "IMU service: source -> sensors/imu/*, calibrated -> imu/*.")
     bus_args(sp)
@@ -479,6 +491,12 @@ def _parser() -> argparse.ArgumentParser:
     bus_args(sp)
     sp.set_defaults(connect=None)
     sp.add_argument("--listen", default=DEFAULT_LISTEN, metavar="ENDPOINT")
+    sp.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="run in secure mode with the files of chairodom secure init DIR",
+    )
     sp.add_argument("--source", default="sim", help="sim or replay:DATASET_DIR")
     sp.add_argument("--speed", type=float, default=1.0)
     sp.add_argument("--calibration", type=Path, metavar="FILE")

@@ -4,13 +4,16 @@ Writes, in ``DIR``:
 
 - ``ca.pem`` / ``ca.key``: a certificate authority of this chair only;
 - ``router.pem`` / ``router.key``: the router's TLS certificate, signed by it,
-  for ``localhost``, ``127.0.0.1`` and the ``--host`` names the laptop uses;
+  for ``localhost``, ``127.0.0.1``, ``router`` (its name in docker-compose.yml)
+  and the ``--host`` names the laptop uses;
 - ``users.txt``: ``user:password`` lines with generated passwords, one user
   per role;
 - ``router.json5``: the router: TLS on ``tls/0.0.0.0:<tls_port>``, plain TCP on
   loopback only, user/password authentication, and access control that
   denies whatever a role is not granted;
-- ``chair.json5`` / ``viewer.json5``: the matching client configurations.
+- ``chair.json5`` / ``viewer.json5``: the matching client configurations;
+- ``compose.env``: the variables that put docker-compose.yml in secure mode
+  (``docker compose --env-file DIR/compose.env ...``).
 
 Roles. ``chair`` (the services on the chair's computer) may publish and
 subscribe on the chair's keys, declare the calibration queryable, answer
@@ -19,7 +22,9 @@ subscribe to ``wheelchair/**``, watch liveliness and query the
 calibration; it may publish nothing, so nothing it sends reaches the fusion.
 
 Keys are written ``0600``. The configurations name the files by absolute
-path: mount ``DIR`` at the same path in a container (docker-compose.yml does).
+path, ``DIR``'s own unless ``files_at`` says where a container will see them
+(``/etc/chairodom/secure`` for docker-compose.yml, which mounts ``config/``
+at ``/etc/chairodom``).
 """
 
 from __future__ import annotations
@@ -162,7 +167,8 @@ def _certificates(hosts: list[str], days: int) -> tuple[bytes, bytes, bytes, byt
         .sign(ca_key, hashes.SHA256())
     )
     names: list[x509.GeneralName] = []
-    for h in ["localhost", "127.0.0.1", *hosts]:
+    # "router": the router's name inside docker-compose.yml's network.
+    for h in dict.fromkeys(["localhost", "127.0.0.1", "router", *hosts]):
         try:
             names.append(x509.IPAddress(ipaddress.ip_address(h)))
         except ValueError:
@@ -193,9 +199,11 @@ def init_secure(
     plain_port: int = 7447,
     days: int = 3650,
     force: bool = False,
+    files_at: str | os.PathLike[str] | None = None,
 ) -> SecureFiles:
-    """Create the CA, the router's certificate, the users and the three configurations."""
+    """Create the CA, the router's certificate, the users and the configurations."""
     d = Path(directory).resolve()
+    at = Path(files_at) if files_at else d  # where the processes will find the files
     hosts = [h.strip() for h in (hosts or []) if h.strip()]
     if (d / "ca.key").exists() and not force:
         raise ConfigError(f"{d} holds a chair CA already: use --force to replace it")
@@ -207,14 +215,23 @@ def init_secure(
     _write(d / "router.key", key, private=True)
     passwords = {r: secrets.token_urlsafe(24) for r in ROLES}
     _write(d / "users.txt", "".join(f"{r}:{p}\n" for r, p in passwords.items()).encode(), True)
-    _write(d / "router.json5", _json(router_config(d, tls_port, plain_port)), private=True)
-    laptop_host = hosts[0] if hosts else "localhost"
+    _write(d / "router.json5", _json(router_config(at, tls_port, plain_port)), private=True)
+    laptop_host = next((h for h in hosts if h != "router"), "localhost")
     files = {
-        "chair": client_config(d, "chair", passwords["chair"], f"tls/localhost:{tls_port}"),
-        "viewer": client_config(d, "viewer", passwords["viewer"], f"tls/{laptop_host}:{tls_port}"),
+        "chair": client_config(at, "chair", passwords["chair"], f"tls/localhost:{tls_port}"),
+        "viewer": client_config(at, "viewer", passwords["viewer"], f"tls/{laptop_host}:{tls_port}"),
     }
     for role, cfg in files.items():
         _write(d / f"{role}.json5", _json(cfg), private=True)
+    env = {
+        "CHAIRODOM_CONNECT": f"tls/router:{tls_port}",  # compose's services reach "router"
+        "CHAIRODOM_LISTEN": f"tls/0.0.0.0:{tls_port}",  # no plain TCP in the container
+        "CHAIRODOM_PORT": tls_port,
+        "ROUTER_PORT": tls_port,
+        "CHAIRODOM_ZENOH_CONFIG": at / "chair.json5",
+        "CHAIRODOM_ROUTER_CONFIG": at / "router.json5",
+    }
+    _write(d / "compose.env", "".join(f"{k}={v}\n" for k, v in env.items()).encode())
     return SecureFiles(
         directory=d,
         ca=d / "ca.pem",

@@ -48,6 +48,7 @@ class UpOptions:
     wheel_rate_hz: float = 50.0
     startup_s: float = 0.5  # from the start signal to the first sample
     verbose: bool = False
+    secure: Path | None = None  # a `chairodom secure init` directory: TLS, users, ACL
     extra_args: dict[str, list[str]] = field(default_factory=dict)  # per service, for tests
 
     def bus_keys(self):  # type: ignore[no-untyped-def]
@@ -134,9 +135,11 @@ def run_up(o: UpOptions) -> UpResult:
         raise ChairodomError("chairodom up runs the sources itself: use sim or replay:DIR")
     stop = StopFlag()
     sup = _Supervisor(o.verbose)
-    endpoints = o.connect or (o.listen,)
-    bus = BusOptions(connect=endpoints, chair=o.chair)
-    common = ["--chair", o.chair]
+    client = o.secure / "chair.json5" if o.secure else None
+    # Secure: the chair's configuration names the router's TLS endpoint on this computer.
+    endpoints = o.connect or (() if client else (o.listen,))
+    bus = BusOptions(connect=endpoints, chair=o.chair, config=client)
+    common = ["--chair", o.chair, *(["--config", str(client)] if client else [])]
     for ep in endpoints:
         common += ["--connect", ep]
     finite = spec.kind == "replay" or o.laps is not None
@@ -147,7 +150,9 @@ def run_up(o: UpOptions) -> UpResult:
     start_at = None
     try:
         if not o.connect:
-            sup.start("router", ["router", "--listen", o.listen, *x.get("router", [])])
+            where = ["--config", str(o.secure / "router.json5")] if o.secure else []
+            where = where or ["--listen", o.listen]
+            sup.start("router", ["router", *where, *x.get("router", [])])
             order.append("router")
         imus = _imus_of(spec.path) if spec.kind == "replay" else ["0"]
         fusion = ["fusion", *common, *cal, *(["--max-wait", "none"] if fast else [])]

@@ -27,6 +27,23 @@ def test_compose_file_is_valid_with_every_profile() -> None:
         assert out.returncode == 0, out.stderr
 
 
+def test_secure_mode_is_tls_to_the_router_and_the_chair_config(tmp_path) -> None:
+    """With the env file of ``chairodom secure init``: TLS only, every bus service given the
+    chair's client configuration, the router its secure one."""
+    from chairodom.secure import init_secure
+
+    f = init_secure(tmp_path / "secure", ["chair.local"], files_at="/etc/chairodom/secure")
+    env = str(f.directory / "compose.env")
+    for profile in ("sim", "hardware", "record"):
+        out = _compose("--env-file", env, "--profile", profile, "config", "-q")
+        assert out.returncode == 0, out.stderr
+    text = _compose("--env-file", env, "--profile", "hardware", "config").stdout
+    assert "tcp/" not in text  # no plain TCP anywhere
+    assert text.count("tls/router:7448") >= 3  # fusion, imu, encoder
+    assert "/etc/chairodom/secure/chair.json5" in text
+    assert "/etc/chairodom/secure/router.json5" in text
+
+
 def test_the_hardware_profile_passes_the_devices() -> None:
     text = _compose("--profile", "hardware", "config").stdout
     assert "/dev/i2c-1:/dev/i2c-1" in text and "/dev/ttyACM0:/dev/ttyACM0" in text

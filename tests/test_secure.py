@@ -168,3 +168,22 @@ def test_refused(secure, tmp_path, case: str) -> None:
     assert not _opens(cfg, timeout_ms=1500)
     assert time.monotonic() - t0 < 10
     assert _opens(v)  # the real viewer still gets in
+
+
+def test_up_runs_the_pipeline_in_secure_mode(tmp_path) -> None:
+    """`chairodom up --secure DIR`: router, fusion, IMU, encoder and recorder all over TLS
+    with the chair's credentials; the replay comes out as it does offline."""
+    from chairodom.dataset import load_run
+    from chairodom.recording import read_recording
+    from chairodom.replay import replay_run
+    from chairodom.sim import simulate
+
+    files = init_secure(tmp_path / "s", tls_port=free_port(), plain_port=free_port())
+    simulate(tmp_path / "run", seed=2)
+    rec = tmp_path / "bus.rec"
+    up = chairodom("up", "--secure", str(files.directory), "--source", f"replay:{tmp_path / 'run'}",
+                   "--speed", "0", "--record", str(rec))  # fmt: skip
+    _, err = up.communicate(timeout=180)
+    assert up.returncode == 0, err
+    fused = [p for _, k, p in read_recording(rec) if k == KEYS.odom_fused()]
+    assert len(fused) == len(replay_run(load_run(tmp_path / "run")).fused)
