@@ -39,7 +39,11 @@ services:
 
   fusion:
     <<: *chairodom
-    command: ["fusion", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}"]
+    volumes:
+      - ${CHAIRODOM_CONFIG:-./config}:/etc/chairodom:ro
+      - fusion-state:/var/lib/chairodom   # the checkpoint a restarted fusion resumes from
+    command: ["fusion", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}", "--chair", "${CHAIR:-chair0}",
+              "--state", "/var/lib/chairodom/fusion-state.json"]
 
   imu:
     <<: *chairodom
@@ -107,3 +111,6 @@ services:
     volumes:
       - ${OUT:-./demo-out}:/data/out
     command: ["simulate", "/data/out/run", "--route", "seed-rectangle", "--seed", "1"]
+
+volumes:
+  fusion-state:

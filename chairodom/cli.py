@@ -224,6 +224,7 @@ def _fusion(args: argparse.Namespace) -> int:
             calibrations=tuple(args.calibration or ()),
             max_wait_s=wait,
             exit_when_done=args.exit_when_done,
+            state=args.state,
         )
     )
 
@@ -246,6 +247,7 @@ def _up(args: argparse.Namespace) -> int:
         wheel_rate_hz=args.wheel_rate,
         verbose=args.verbose,
         secure=args.secure,
+        state=args.state,
     )
     if args.evaluate and not args.record:
         raise ChairodomError("--evaluate needs --record FILE (it scores what the bus carried)")
@@ -486,6 +488,12 @@ def _parser() -> argparse.ArgumentParser:
         help="how long a sample waits for the other stream (none: until it comes)",
     )
     sp.add_argument("--exit-when-done", action="store_true", help="exit when both sources end")
+    sp.add_argument(
+        "--state",
+        type=Path,
+        metavar="FILE",
+        help="checkpoint of the estimate (each second); a restart resumes from it",
+    )
 
     sp = add("up", _up, "Start router and services as processes and supervise them.")
     bus_args(sp)
@@ -496,6 +504,12 @@ def _parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="DIR",
         help="run in secure mode with the files of chairodom secure init DIR",
+    )
+    sp.add_argument(
+        "--state",
+        type=Path,
+        metavar="FILE",
+        help="the fusion's checkpoint: restarted, it resumes from the last estimate",
     )
     sp.add_argument("--source", default="sim", help="sim or replay:DATASET_DIR")
     sp.add_argument("--speed", type=float, default=1.0)

@@ -49,6 +49,7 @@ class UpOptions:
     startup_s: float = 0.5  # from the start signal to the first sample
     verbose: bool = False
     secure: Path | None = None  # a `chairodom secure init` directory: TLS, users, ACL
+    state: Path | None = None  # the fusion's checkpoint: a restarted fusion resumes from it
     extra_args: dict[str, list[str]] = field(default_factory=dict)  # per service, for tests
 
     def bus_keys(self):  # type: ignore[no-untyped-def]
@@ -156,6 +157,7 @@ def run_up(o: UpOptions) -> UpResult:
             order.append("router")
         imus = _imus_of(spec.path) if spec.kind == "replay" else ["0"]
         fusion = ["fusion", *common, *cal, *(["--max-wait", "none"] if fast else [])]
+        fusion += ["--state", str(o.state)] if o.state else []
         if len(imus) > 1:
             fusion += ["--imu", ",".join(imus)]
         sup.start("fusion", fusion + (["--exit-when-done"] if finite else []) + x.get("fusion", []))

@@ -133,6 +133,18 @@ class FusionEngine:
         self._prev = (w, f)
         return self._output(t, gap)
 
+    def resume(self, last: FusedOdometry) -> None:
+        """Continue from ``last``, the estimate a previous run of the fusion published
+        (a crash, a restart): its pose, the pose's covariance and the gyro bias, instead
+        of the origin. Before the first IMU sample only; the motion while nothing ran is
+        unknown (it shows as the jump at the restart)."""
+        if self.t is not None:
+            raise RuntimeError("resume() must come before the first IMU sample")
+        x, P = self.ekf.x, self.ekf.P
+        x[S.X, 0], x[S.Y, 0], x[S.YAW, 0] = last.x, last.y, last.yaw
+        x[S.BG, 0] = last.gyro_bias_rad_s
+        P[:3, :3] = np.array(last.cov_pose, dtype=float).reshape(3, 3)
+
     def _start(self, t: float) -> None:
         """First sample: choose the bias prior by whether the calibration is from this stream."""
         if self._cal_rest is not None and t <= self._cal_rest[1]:

@@ -15,12 +15,15 @@ whose liveliness token vanishes, counts as ended.
 from __future__ import annotations
 
 import logging
+import math
+import os
 import queue
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import zenoh
 
 from chairodom.bus import BusOptions, Health, StopFlag, open_session, publisher
@@ -28,6 +31,7 @@ from chairodom.calibration_store import load_calibration
 from chairodom.common.errors import DecodeError
 from chairodom.common.merge import TimeMerger
 from chairodom.common.messages import (
+    FusedOdometry,
     ImuCalibration,
     ImuSample,
     PoseFix,
@@ -55,6 +59,9 @@ class FusionServiceOptions:
     calibrations: tuple[Path, ...] = ()
     max_wait_s: float | None = 0.002
     exit_when_done: bool = False
+    # The last published estimate, written each second; a restarted fusion resumes from it
+    # instead of jumping back to the origin.
+    state: Path | None = None
 
     def sources(self) -> dict[str, str]:
         """Health service name -> merged stream."""
@@ -130,6 +137,7 @@ class _Loop:
         self.pending: list[tuple[str, bytes, float]] = []  # inputs before the calibrations
         self.rejected_decode = 0
         self.next_ask = 0.0
+        self.last: FusedOdometry | None = None  # the last published estimate
         for c in cals:
             self._calibration(c)
 
@@ -148,6 +156,11 @@ class _Loop:
         self.stage = FusionStage(first, more=more)
         self.latency = first.wheel_latency_s
         log.info("fusing IMUs %s (wheel latency %.3f s)", ",".join(self.o.imus), self.latency)
+        last = _load_state(self.o.state)
+        if last is not None:
+            self.stage.engine.resume(last)
+            log.info("resumed from %s: x %.3f m, y %.3f m, yaw %.3f rad (t %.3f)",
+                     self.o.state, last.x, last.y, last.yaw, last.t)  # fmt: skip
         for k, p, t in self.pending:
             self._take(k, p, t)
         self.pending.clear()
@@ -211,6 +224,7 @@ class _Loop:
                 out = stage.on_imu(msg)  # type: ignore[union-attr, arg-type]
                 if out is not None:
                     pub.put(encode(out))
+                    self.last = out
 
     def _report(self) -> bool:
         """Health now and then; True when a finite run is over."""
@@ -226,6 +240,7 @@ class _Loop:
                 )
             return False
         if done or self.health.due():
+            _save_state(self.o.state, self.last)
             st = self.stage
             counts = (
                 st.counts.as_dict()
@@ -237,3 +252,31 @@ class _Loop:
         if done:
             time.sleep(0.05)
         return done
+
+
+def _load_state(path: Path | None) -> FusedOdometry | None:
+    """The checkpoint, if there is a sound one (a bad one is reported, not fatal)."""
+    if path is None or not path.exists():
+        return None
+    try:
+        last = msgspec.json.decode(path.read_bytes(), type=FusedOdometry)
+    except (OSError, msgspec.DecodeError) as err:
+        log.warning("ignoring the state file %s: %s", path, err)
+        return None
+    numbers = (last.x, last.y, last.yaw, last.gyro_bias_rad_s, *last.cov_pose)
+    if len(last.cov_pose) != 9 or not all(math.isfinite(v) for v in numbers):
+        log.warning("ignoring the state file %s: not finite", path)
+        return None
+    return last
+
+
+def _save_state(path: Path | None, last: FusedOdometry | None) -> None:
+    """Written whole (temp file + rename): a kill at any moment leaves the last good one."""
+    if path is None or last is None:
+        return
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_bytes(msgspec.json.encode(last))
+        os.replace(tmp, path)
+    except OSError as err:
+        log.warning("cannot write the state file %s: %s", path, err)
