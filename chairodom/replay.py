@@ -26,6 +26,7 @@ from chairodom.common.fusion import FusionConfig
 from chairodom.common.imu_dr import ImuDeadReckoner
 from chairodom.common.kinematics import DiffDriveGeometry
 from chairodom.common.messages import (
+    FusedOdometry,
     ImuCalibration,
     PoseFix,
     RawImu,
@@ -186,9 +187,17 @@ def replay_run(
     j, nw = 0, len(events)
     seqs = [0] * len(ids)
 
+    def add(f: FusedOdometry | None) -> None:
+        if f is not None:
+            c = f.cov_pose
+            fused_rows.append(
+                (f.t, f.x, f.y, f.yaw, f.vx, f.wz, c[0], c[4], c[8], f.gyro_bias_rad_s,
+                 f.stationary, f.slip, f.degraded, c[1])
+            )  # fmt: skip
+
     def correct(event: tuple) -> None:
         if event[1] == 0:
-            fusion.on_wheels(event[3])
+            add(fusion.on_wheels(event[3]))  # an estimate only while the IMU is silent
         else:
             fusion.on_pose(event[3])
 
@@ -203,13 +212,7 @@ def replay_run(
             continue
         if k == 0:
             imu_out.append(imu_dr.update(s))
-        f = fusion.on_imu(s)
-        if f is not None:
-            c = f.cov_pose
-            fused_rows.append(
-                (f.t, f.x, f.y, f.yaw, f.vx, f.wz, c[0], c[4], c[8], f.gyro_bias_rad_s,
-                 f.stationary, f.slip, f.degraded, c[1])
-            )  # fmt: skip
+        add(fusion.on_imu(s))
         if bar is not None and not i % 512:
             bar.update(i)
     while j < nw:

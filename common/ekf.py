@@ -272,6 +272,31 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         x[Y, 0] += delta_m * k * math.sin(yaw)
         x[D, 0] += delta_m
 
+    def coast(self, d_w: float, lead_s: float, dyaw: float) -> float:
+        """Bridge a gap in the IMU stream with the wheels alone: move the pose by the
+        wheels' travel since (odometer reading ``d_w``, taken ``lead_s`` before the filter
+        time) and their heading change ``dyaw`` (rad), which nothing checks, so 5 % of
+        the travel and 10 % of the turn (at least 0.5 deg) go into the covariance.
+        Returns the travel bridged (m)."""
+        x, P = self.x, self.P
+        dd = (d_w - self.d_offset) - (x[D, 0] - x[V, 0] * lead_s)
+        k = 1.0 + x[KD, 0]
+        ym = x[YAW, 0] + 0.5 * dyaw
+        c, sn = math.cos(ym), math.sin(ym)
+        x[X, 0] += k * dd * c
+        x[Y, 0] += k * dd * sn
+        x[YAW, 0] += dyaw
+        x[D, 0] += dd
+        var_yaw = (0.1 * dyaw) ** 2 + math.radians(0.5) ** 2
+        along = np.zeros(N_STATE)
+        along[X], along[Y], along[D] = k * c, k * sn, 1.0
+        across = np.zeros(N_STATE)
+        across[X], across[Y] = -sn, c
+        P += (0.05 * dd) ** 2 * np.outer(along, along)
+        P += 0.25 * dd * dd * var_yaw * np.outer(across, across)
+        P[YAW, YAW] += var_yaw
+        return dd
+
     def update_pose(
         self,
         z: tuple[float, float, float],

@@ -85,7 +85,8 @@ class FusionEngine:
         )
         self.rest = StationaryDetector(gyro_noise * math.sqrt(3.0), acc_noise, self.g)
         self.tilt = TiltFilter(self.g, TiltConfig(tau_s=self.cfg.tilt_tau_s))
-        self.t: float | None = None  # filter time = last IMU stamp
+        self.t: float | None = None  # filter time: the last IMU stamp (or wheel, without IMU)
+        self._t_imu = -math.inf  # the last IMU stamp
         self._prev: tuple[Vec3, Vec3] | None = None
         self._w_last = 0.0  # last heading rate (rad/s)
         self._a_last = 0.0  # last forward linear acceleration (m/s^2)
@@ -105,9 +106,11 @@ class FusionEngine:
         self.slip_monitor: SlipMonitor | None = None
         self.stationary = False
         self._calm_s = 0.0  # how long the chair has not been turning (s)
+        self._imu_gap = False  # the IMU stream had a gap the wheels have not bridged yet
+        self._yaw_wheels: float | None = None  # the wheel odometry's heading, last reading
         self.counts = {
             "imu": 0, "wheels": 0, "stale": 0, "gap": 0, "slip": 0, "gated": 0,
-            "pose": 0, "pose_gated": 0,
+            "pose": 0, "pose_gated": 0, "bridged": 0, "wheels_only": 0,
         }  # fmt: skip
 
     def on_imu(self, s: ImuSample) -> FusedOdometry | None:
@@ -127,9 +130,10 @@ class FusionEngine:
         elif t - self.t > self.cfg.max_imu_gap_s:
             gap = True
             self.counts["gap"] += 1
+            self._imu_gap = True  # the next wheel reading bridges it
         else:
             self._predict(t - self.t, w, f, bg)
-        self.t = t
+        self.t = self._t_imu = t
         self._prev = (w, f)
         return self._output(t, gap)
 
@@ -177,12 +181,19 @@ class FusionEngine:
         self._w_n += 1
         self._w_last = w_v
 
-    def on_wheels(self, w: WheelOdometry) -> None:
-        """Correct the state with one wheel interval."""
+    def on_wheels(self, w: WheelOdometry) -> FusedOdometry | None:
+        """Correct the state with one wheel interval. While the IMU is silent (longer than
+        ``max_imu_gap_s``) the wheels carry the estimate alone: then this returns it
+        (degraded), as ``on_imu`` does otherwise."""
         t_w = w.t - self.latency  # the reading's true instant, on the IMU's clock
         if self.t is None or t_w < self.t - self.cfg.max_wheel_lag_s:
             self.counts["stale"] += 1
-            return
+            return None
+        imu_silent = t_w - self._t_imu > self.cfg.max_imu_gap_s
+        if imu_silent:
+            self.t = t_w  # the filter moves on with the wheels ...
+            self._imu_gap = True  # ... which bridge the time without the IMU
+            self.counts["wheels_only"] += 1
         self.counts["wheels"] += 1
         self.rest.on_wheels(t_w, w.moved)
         self._track_wheel_acceleration(w)
@@ -194,6 +205,7 @@ class FusionEngine:
         self._w_int = self._a_int = self._w_dt = 0.0
         self._w_n = 0
         self._t_wheel = t_w
+        return self._output(t_w, True) if imu_silent else None
 
     def _slip_check(self, w: WheelOdometry, t_w: float) -> None:
         """Pass the interval through the slip monitor; the released ones update the EKF."""
@@ -224,9 +236,25 @@ class FusionEngine:
         if step.retro_m:
             self.ekf.shift_travel(step.retro_m)
         self._odo += step.retro_m + step.travel_m
+        if self._imu_gap:
+            self._bridge(w, t_w)
+        self._yaw_wheels = w.yaw
         if not self.ekf.update_travel(self._odo, self.t - t_w):  # type: ignore[operator]
             self._t_slip = t_w
             self.counts["gated"] += 1
+
+    def _bridge(self, w: WheelOdometry, t_w: float) -> None:
+        """After an IMU gap (a lost link, a restarted IMU service) the chair went on: its
+        wheels say how far and, scaled to the learnt track width, how much it turned."""
+        self._imu_gap = False
+        if self._yaw_wheels is None:
+            return
+        dyaw = w.yaw - self._yaw_wheels
+        learnt = self._track_width()
+        if learnt and w.track_width_m:
+            dyaw *= w.track_width_m / learnt  # the wheel odometry's yaw is for the tape track
+        self.ekf.coast(self._odo, self.t - t_w, dyaw)  # type: ignore[operator]
+        self.counts["bridged"] += 1
 
     def on_pose(self, p: PoseFix) -> bool:
         """Fuse one absolute pose; False if stale, from the future or gated out."""

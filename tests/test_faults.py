@@ -22,6 +22,8 @@ from chairodom.common.messages import (
 )
 
 KEYS = Keys()
+LEVEL = ImuCalibration(t=0.0, q_imu_to_base=(1.0, 0.0, 0.0, 0.0), gyro_bias_rad_s=(0, 0, 0),
+                       acc_bias_m_s2=(0, 0, 0))  # fmt: skip
 
 
 def _drive(session, t0: float, t1: float, travel0: float, v: float = 0.5) -> float:  # type: ignore[no-untyped-def]
@@ -45,9 +47,7 @@ def _drive(session, t0: float, t1: float, travel0: float, v: float = 0.5) -> flo
 
 def test_a_killed_fusion_resumes_from_its_checkpoint(tmp_path: Path) -> None:
     cal = tmp_path / "cal.json"
-    level = ImuCalibration(t=0.0, q_imu_to_base=(1.0, 0.0, 0.0, 0.0), gyro_bias_rad_s=(0, 0, 0),
-                           acc_bias_m_s2=(0, 0, 0))  # fmt: skip
-    save_calibration(cal, level)
+    save_calibration(cal, LEVEL)
     state = tmp_path / "fusion-state.json"
     port = free_port()
     fused: list[FusedOdometry] = []
@@ -83,3 +83,134 @@ def test_a_killed_fusion_resumes_from_its_checkpoint(tmp_path: Path) -> None:
         after = fused[n]
     assert abs(after.x - before.x) < 0.05, (before.x, after.x)  # resumed, no jump to 0
     assert fused[-1].x > before.x + 0.3  # and drives on from there
+
+
+class _Chair:
+    """A chair driving straight in real time: IMU at 100 Hz, wheels at 50 Hz, on the bus,
+    from a thread; ``wheels_off`` cuts the wheel stream."""
+
+    def __init__(self, port: int) -> None:
+        import threading
+
+        self.port = port
+        self.wheels_off = False
+        self.imu_off = False
+        self.stopped = threading.Event()
+        self.sent = {"imu": 0, "wheels": 0}
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        with open_session(bus(self.port)) as s:
+            t0, k, travel = time.monotonic(), 0, 0.0
+            while not self.stopped.is_set():
+                k += 1
+                t = k * 0.01
+                while time.monotonic() - t0 < t:
+                    time.sleep(0.001)
+                if not self.imu_off:
+                    s.put(KEYS.imu(), encode(ImuSample(t=t, acc_m_s2=(0.0, 0.0, 9.81),
+                                                       gyro_rad_s=(0.0, 0.0, 0.0))))  # fmt: skip
+                    self.sent["imu"] += 1
+                if k % 2 == 0:
+                    travel += 0.5 * 0.02
+                    if not self.wheels_off:
+                        s.put(KEYS.odom_wheels(), encode(WheelOdometry(
+                            t=t, dt=0.02, x=travel, y=0.0, yaw=0.0, distance_m=travel,
+                            travel_m=travel, moved=True, t_v=t - 0.01, vx=0.5, wz=0.0,
+                            left_m_s=0.5, right_m_s=0.5, left_m=0.01, right_m=0.01)))  # fmt: skip
+                        self.sent["wheels"] += 1
+
+
+def test_router_restart_and_sensor_dropouts(tmp_path: Path) -> None:
+    """Kill -9 the router mid-drive and start a new one on the same port: every client
+    reconnects by itself, the wheels bridge the gap. Cut the wheels for 5 s: the output
+    says degraded, its covariance grows, health names the wheels, all recover. Cut the
+    IMU for 3 s: the wheels carry the estimate alone, degraded. The final pose is the
+    fault-free one. Figures are printed (pytest -s)."""
+    cal = tmp_path / "cal.json"
+    save_calibration(cal, LEVEL)
+    port = free_port()
+    arrivals: list[tuple[float, FusedOdometry]] = []
+    health: list[tuple[float, StageHealth]] = []
+    chair = _Chair(port)
+    router = chairodom("router", "--listen", endpoint(port))
+    try:
+        with (
+            processes(chairodom("fusion", "--connect", endpoint(port), "--calibration", str(cal))),
+            open_session(bus(port)) as s,
+        ):
+            s.declare_subscriber(KEYS.odom_fused(), lambda x: arrivals.append(
+                (time.monotonic(), decode(x.payload.to_bytes(), FusedOdometry))))  # fmt: skip
+            s.declare_subscriber(KEYS.health("fusion"), lambda x: health.append(
+                (time.monotonic(), decode(x.payload.to_bytes(), StageHealth))))  # fmt: skip
+            chair.thread.start()
+            wait_for(lambda: len(arrivals) > 200, 30, "fused poses")
+            # 1. The router dies and comes back.
+            router.send_signal(signal.SIGKILL)
+            router.wait(10)
+            t_kill = time.monotonic()
+            time.sleep(1.0)
+            router = chairodom("router", "--listen", endpoint(port))
+            t_new = time.monotonic()
+            wait_for(lambda: arrivals[-1][0] > t_new, 30, "fused poses after the restart")
+            first = next(a for a in arrivals if a[0] > t_kill)
+            print(f"\nrouter: killed, new one started 1.0 s later; first fused pose "
+                  f"{first[0] - t_kill:.2f} s after the kill, {first[0] - t_new:.2f} s after "
+                  f"the restart")  # fmt: skip
+            assert first[0] - t_new < 5.0
+            # 2. The wheels go silent for 5 s.
+            time.sleep(1.0)
+            chair.wheels_off = True
+            t_cut = time.monotonic()
+            time.sleep(5.0)
+            chair.wheels_off = False
+            t_back = time.monotonic()
+            time.sleep(1.5)
+            # 3. The IMU goes silent for 3 s.
+            chair.imu_off = True
+            t_imu_cut = time.monotonic()
+            time.sleep(3.0)
+            chair.imu_off = False
+            t_imu_back = time.monotonic()
+            time.sleep(1.5)
+            chair.stopped.set()
+            chair.thread.join(5)
+    finally:
+        stop(router)
+    during = [f for t, f in arrivals if t_cut + 1.0 < t < t_back]
+    after = [f for t, f in arrivals if t_back + 1.0 < t < t_imu_cut]
+    said = [h.last_error for t, h in health if t_cut + 1.5 < t < t_back]
+    assert said and all("wheels" in e for e in said), said
+    no_imu = [f for t, f in arrivals if t_imu_cut + 1.0 < t < t_imu_back]
+    assert len(no_imu) > 50 and all(f.degraded for f in no_imu)  # carried by the wheels
+    assert no_imu[-1].x > no_imu[0].x + 0.5  # it kept moving
+    said = [h.last_error for t, h in health if t_imu_cut + 1.5 < t < t_imu_back]
+    assert said and all("imu" in e for e in said), said
+    assert not arrivals[-1][1].degraded
+    before = [f for t, f in arrivals if t_cut - 1.0 < t < t_cut]
+    assert during and after and before
+    assert all(f.degraded for f in during)  # told, the whole time
+    assert not any(f.degraded for f in after)  # and recovered
+    assert during[-1].cov_pose[0] > 10 * before[-1].cov_pose[0]  # the covariance grew
+    assert after[-1].cov_pose[0] < during[-1].cov_pose[0]
+    # The chair drove x = 0.5 t: the fault-free estimate. Offset from before the faults.
+    import statistics
+
+    pre = [f for t, f in arrivals if t < t_kill]
+    c = statistics.median(f.x - 0.5 * f.t for f in pre)
+    final = arrivals[-1][1]
+    err = final.x - 0.5 * final.t - c
+    last_before = max((f for t, f in arrivals if t < t_kill), key=lambda f: f.t)
+    first_after = min((f for t, f in arrivals if t > t_kill), key=lambda f: f.t)
+    lost = round((first_after.t - last_before.t) / 0.01) - 1
+    jump = first_after.x - last_before.x - 0.5 * (first_after.t - last_before.t)
+    later = min((f for t, f in arrivals if f.t >= first_after.t + 0.1), key=lambda f: f.t)
+    behind = later.x - 0.5 * later.t - c
+    print(f"wheels cut 5 s: degraded throughout, var_x {before[-1].cov_pose[0]:.2e} -> "
+          f"{during[-1].cov_pose[0]:.2e} m^2, recovered; router outage: {lost} fused poses "
+          f"missing ({lost / 100:.2f} s of samples); the first pose after it {jump * 1000:+.0f} mm "
+          f"off the drive (the IMU gap is not integrated), 0.1 s later {behind * 1000:+.1f} mm "
+          f"(the wheels bridged it); IMU cut 3 s: {len(no_imu)} poses from the wheels alone; final "
+          f"pose {err * 1000:+.1f} mm from the fault-free x = 0.5 t")  # fmt: skip
+    assert abs(err) < 0.05
+    assert abs(behind) < 0.05

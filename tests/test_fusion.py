@@ -138,3 +138,42 @@ def test_a_stop_refines_the_gyro_bias() -> None:
     assert abs(yaw[2999] - yaw[1000]) > 0.04  # 20 s at the unknown bias before the stop
     assert abs(yaw[5999] - yaw[4100]) < 0.1 * bias * 19.0  # after it: a tenth of that
     assert abs(x[3999] - x[3200]) < 1e-3  # the pose was held through the stop
+
+
+def test_an_imu_dropout_is_carried_by_the_wheels() -> None:
+    """The IMU goes silent for 2 s while the chair drives on at 0.5 m/s: the wheel
+    readings then give the estimate (degraded, pose moving with them); when the IMU
+    comes back it takes over where they left it."""
+    eng = FusionEngine(_cal())
+    travel, outs = 0.0, []
+    for k in range(600):
+        t = 10.0 + k * 0.01
+        if k % 2 == 0 and k > 0:
+            travel += 0.02 * 0.5
+            out = eng.on_wheels(_wheels(t, 0.02, travel, 0.5))
+            if out is not None:
+                outs.append(("wheels", out))
+        if not 200 <= k < 400:
+            outs.append(("imu", eng.on_imu(_imu(t))))
+    from_wheels = [o for src, o in outs if src == "wheels"]
+    assert len(from_wheels) > 60 and all(o.degraded for o in from_wheels)
+    assert eng.counts["wheels_only"] == len(from_wheels)
+    x_end = outs[-1][1].x
+    assert abs(x_end - travel) < 0.03  # no distance lost in the dropout
+    assert abs(from_wheels[-1].x - (from_wheels[-1].t - 10.0) * 0.5) < 0.03
+    assert not outs[-1][1].degraded
+
+
+def test_a_stray_future_stamp_is_refused_and_a_real_clock_jump_followed() -> None:
+    """One sample stamped an hour ahead must not drag the filter there (every good sample
+    after it would be stale); twenty in a row that agree are a clock that really jumped."""
+    st = FusionStage(_cal())
+    for k in range(100):
+        assert st.on_imu(_imu(10.0 + 0.01 * k)) is not None
+    assert st.on_imu(_imu(3600.0)) is None
+    assert st.counts.as_dict()["rejected_time_jump"] == 1
+    assert st.on_imu(_imu(11.0)) is not None  # the good ones go on
+    outs = [st.on_imu(_imu(5000.0 + 0.01 * k)) for k in range(25)]
+    assert outs[:19] == [None] * 19 and all(o is not None for o in outs[19:])
+    assert outs[19].degraded  # the jump itself is a gap: not integrated, flagged
+    assert st.counts.as_dict()["rejected_time_jump"] == 20

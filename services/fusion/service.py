@@ -138,6 +138,7 @@ class _Loop:
         self.rejected_decode = 0
         self.next_ask = 0.0
         self.last: FusedOdometry | None = None  # the last published estimate
+        self.seen: dict[str, float] = {}  # stream -> when its last message arrived (monotonic)
         for c in cals:
             self._calibration(c)
 
@@ -178,15 +179,18 @@ class _Loop:
             m.end(self.sources[payload.decode()])
         elif self.stage is None:
             self.pending.append((kind, payload, now))
+            return
         elif kind == "wheels":
             w = decode(payload, WheelOdometry)
             m.push("wheels", w.t - self.latency, w, now)
+            self.seen["wheels"] = now
         elif kind == "pose":
             p = decode(payload, PoseFix)
             m.push("pose", p.t, p, now)
         else:
             s = decode(payload, ImuSample)
             m.push(kind, s.t, s, now)
+            self.seen[kind] = now
 
     def run(self, inbox: queue.SimpleQueue[tuple[str, bytes]], stop: StopFlag) -> None:
         merger = self.merger
@@ -217,7 +221,10 @@ class _Loop:
         stage, pub = self.stage, self.pub
         for which, msg in self.merger.pop(now):
             if which == "wheels":
-                stage.on_wheels(msg)  # type: ignore[union-attr, arg-type]
+                out = stage.on_wheels(msg)  # type: ignore[union-attr, arg-type]
+                if out is not None:  # the IMU is silent: the wheels carry the estimate
+                    pub.put(encode(out))
+                    self.last = out
             elif which == "pose":
                 stage.on_pose(msg)  # type: ignore[union-attr, arg-type]
             else:
@@ -225,6 +232,15 @@ class _Loop:
                 if out is not None:
                     pub.put(encode(out))
                     self.last = out
+
+    def _silent(self, now: float, after_s: float = 1.0) -> list[str]:
+        """The streams that have spoken before and not for ``after_s``: what degrades."""
+        m = self.merger
+        return [
+            f"{k} for {now - t:.1f} s"
+            for k, t in sorted(self.seen.items())
+            if now - t > after_s and not m.ended(k)
+        ]
 
     def _report(self) -> bool:
         """Health now and then; True when a finite run is over."""
@@ -246,9 +262,13 @@ class _Loop:
                 st.counts.as_dict()
                 | {f"engine_{k}": v for k, v in st.engine.counts.items()}
                 | {"rejected_decode": self.rejected_decode, "released_late": m.released_late}
+                | {"reordered": m.reordered}
             )
-            status = "done" if done else "ok"
-            self.health.report(counts, status=status, last_error=st.counts.last_error, force=done)
+            status, err = ("done" if done else "ok"), st.counts.last_error
+            silent = self._silent(time.monotonic())
+            if silent and not done:
+                status, err = "degraded", "no data from " + ", ".join(silent)
+            self.health.report(counts, status=status, last_error=err, force=done)
         if done:
             time.sleep(0.05)
         return done

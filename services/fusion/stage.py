@@ -13,7 +13,7 @@ from chairodom.common.messages import (
     PoseFix,
     WheelOdometry,
 )
-from chairodom.common.validate import check_imu, check_pose, check_wheel_odometry
+from chairodom.common.validate import StampGuard, check_imu, check_pose, check_wheel_odometry
 from chairodom.services.stage import StageCounts
 
 __all__ = ["FusionStage"]
@@ -44,11 +44,14 @@ class FusionStage:
         if len({c.imu for c in cals}) != len(cals):
             raise ValueError("two calibrations for one IMU id")
         self.array = ImuArray({c.imu: _gyro_noise(c) for c in cals})
-        self.counts = StageCounts()
+        self.counts = StageCounts("fusion")
+        self.stamps = {c.imu: StampGuard() for c in cals} | {"wheels": StampGuard()}
 
     def on_imu(self, s: ImuSample) -> FusedOdometry | None:
         self.counts.received()
         reason = check_imu(s)
+        if reason is None and s.imu in self.stamps:
+            reason = self.stamps[s.imu].check(s.t)
         if reason is not None:
             self.counts.reject(reason, f"imu {s.imu} t={s.t}")
             return None
@@ -65,13 +68,17 @@ class FusionStage:
         self.counts.published()
         return out
 
-    def on_wheels(self, w: WheelOdometry) -> None:
+    def on_wheels(self, w: WheelOdometry) -> FusedOdometry | None:
+        """Corrects the state; returns an estimate only while the IMU is silent."""
         self.counts.received()
-        reason = check_wheel_odometry(w)
+        reason = check_wheel_odometry(w) or self.stamps["wheels"].check(w.t)
         if reason is not None:
             self.counts.reject(reason, f"wheels t={w.t}")
-            return
-        self.engine.on_wheels(w)
+            return None
+        out = self.engine.on_wheels(w)
+        if out is not None:
+            self.counts.published()
+        return out
 
     def on_pose(self, p: PoseFix) -> None:
         self.counts.received()
