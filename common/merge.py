@@ -50,10 +50,24 @@ class TimeMerger(Generic[T]):
         self._required = list(streams)
         self._done: set[str] = set()
         self.released_late = 0
+        self.reordered = 0
 
     def push(self, stream: str, key: float, item: T, now: float) -> None:
-        """Add ``item`` with ``key`` to ``stream`` (KeyError for an unknown stream)."""
-        self._q[stream].append((key, now, item))
+        """Add ``item`` with ``key`` to ``stream`` (KeyError for an unknown stream).
+
+        An item that overtook others of its stream on the way (UDP-like reordering,
+        a busy sender) takes its place among those still waiting here: within the
+        wait the stream is put back in order; later than that, the fusion sees it
+        out of order and refuses it as stale."""
+        q = self._q[stream]
+        if q and key < q[-1][0]:
+            self.reordered += 1
+            k = len(q)
+            while k > 0 and q[k - 1][0] > key:
+                k -= 1
+            q.insert(k, (key, now, item))
+        else:
+            q.append((key, now, item))
         if key > self.last_key[stream]:
             self.last_key[stream] = key
 

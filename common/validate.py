@@ -89,3 +89,34 @@ def check_pose(m: PoseFix) -> str | None:
     if not all(d > 0 for d in minors):
         return "bad_covariance"
     return None
+
+
+class StampGuard:
+    """One stream's time stamps: a stamp far ahead of the last accepted one (a corrupt
+    clock, a stray sample) would drag the filter's time with it and make every good
+    sample after it stale. It is refused, unless ``resync_n`` stamps in a row agree on
+    the new time (a clock that really jumped: a restarted device, a new recording).
+    Stamps at or before the last are the filter's to refuse (stale)."""
+
+    def __init__(self, max_jump_s: float = 5.0, resync_n: int = 20) -> None:
+        self.max_jump_s = max_jump_s
+        self.resync_n = resync_n
+        self.last: float | None = None
+        self._run: list[float] = []  # refused stamps that agree among themselves
+
+    def check(self, t: float) -> str | None:
+        """None to accept ``t``, or the reason to refuse it ("time_jump")."""
+        if self.last is None or t - self.last <= self.max_jump_s:
+            if self.last is None or t > self.last:
+                self.last = t
+            self._run.clear()
+            return None
+        if self._run and 0.0 < t - self._run[-1] <= 1.0:
+            self._run.append(t)
+        else:
+            self._run = [t]
+        if len(self._run) >= self.resync_n:
+            self.last = t
+            self._run.clear()
+            return None
+        return "time_jump"

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
 
 __all__ = ["StageCounts"]
+
+log = logging.getLogger("chairodom.stage")
 
 
 class StageCounts:
     """Counters reported in the stage's health (``received``, ``published``, ``rejected_*``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, name: str = "stage") -> None:
+        self.name = name
         self.c: Counter[str] = Counter()
         self.last_error = ""
 
@@ -21,8 +25,13 @@ class StageCounts:
         self.c["published"] += 1
 
     def reject(self, reason: str, detail: str = "") -> None:
-        self.c[f"rejected_{reason}"] += 1
+        """Count a rejected input; logged the first time for each reason, then every 1000th."""
+        key = f"rejected_{reason}"
+        self.c[key] += 1
         self.last_error = f"{reason}: {detail}" if detail else reason
+        n = self.c[key]
+        if n == 1 or not n % 1000:
+            log.warning("%s rejected %s (%d so far): %s", self.name, reason, n, detail)
 
     @property
     def rejected(self) -> int:

@@ -107,3 +107,12 @@ def test_several_imus_and_optional_poses_in_replay_order() -> None:
     assert m.pop(now=0.0) == [("pose", "p"), ("wheels", "w")]  # i2 waits for the wheels
     m.push("wheels", 2.5, "w2", now=0.0)
     assert m.pop(now=0.0) == [("imu", "i2")]
+
+
+def test_an_overtaken_sample_is_put_back_in_order_while_it_waits() -> None:
+    m: TimeMerger[str] = TimeMerger(max_wait_s=0.002)
+    m.push("imu", 1.00, "a", now=0.0)
+    m.push("imu", 1.02, "c", now=0.0)
+    m.push("imu", 1.01, "b", now=0.0005)  # overtaken on the way
+    assert m.reordered == 1
+    assert m.pop(now=0.003) == [("imu", "a"), ("imu", "b"), ("imu", "c")]

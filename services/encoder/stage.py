@@ -15,7 +15,7 @@ class EncoderStage:
 
     def __init__(self, geometry: DiffDriveGeometry) -> None:
         self.odometer = WheelOdometer(geometry)
-        self.counts = StageCounts()
+        self.counts = StageCounts("encoder")
         self._t: float | None = None
 
     def process(self, raw: RawWheels) -> WheelOdometry | None:

@@ -15,7 +15,7 @@ class ImuStage:
 
     def __init__(self, calibration: ImuCalibration) -> None:
         self.applier = CalibrationApplier(calibration)
-        self.counts = StageCounts()
+        self.counts = StageCounts("imu")
         self._t: float | None = None
 
     def process(self, raw: RawImu) -> ImuSample | None:
