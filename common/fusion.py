@@ -38,7 +38,14 @@ import numpy as np
 
 from .attitude import TiltConfig, TiltFilter
 from .ekf import EkfNoise, OdomEKF, S
-from .messages import FusedOdometry, ImuCalibration, ImuSample, PoseFix, WheelOdometry
+from .messages import (
+    FusedOdometry,
+    FusionCheckpoint,
+    ImuCalibration,
+    ImuSample,
+    PoseFix,
+    WheelOdometry,
+)
 from .rest import StationaryDetector
 from .wheel_model import SlipMonitor, WheelModelConfig, WheelStep
 
@@ -137,17 +144,29 @@ class FusionEngine:
         self._prev = (w, f)
         return self._output(t, gap)
 
-    def resume(self, last: FusedOdometry) -> None:
-        """Continue from ``last``, the estimate a previous run of the fusion published
-        (a crash, a restart): its pose, the pose's covariance and the gyro bias, instead
-        of the origin. Before the first IMU sample only; the motion while nothing ran is
-        unknown (it shows as the jump at the restart)."""
+    def checkpoint(self, last: FusedOdometry) -> FusionCheckpoint:
+        """What a restarted engine needs to go on from ``last`` (see :meth:`resume`)."""
+        travel = self._travel_prev if self._psi_wheel is not None else None
+        return FusionCheckpoint(
+            t=last.t, fused=last, wheel_travel_m=travel, wheel_yaw=self._yaw_wheels
+        )
+
+    def resume(self, cp: FusionCheckpoint) -> None:
+        """Continue from a previous run's checkpoint (a crash, a restart): its pose, the
+        pose's covariance and the gyro bias, instead of the origin; the first wheel
+        reading then bridges the time nothing ran, as after an IMU gap. Before the first
+        IMU sample only."""
         if self.t is not None:
             raise RuntimeError("resume() must come before the first IMU sample")
+        last = cp.fused
         x, P = self.ekf.x, self.ekf.P
         x[S.X, 0], x[S.Y, 0], x[S.YAW, 0] = last.x, last.y, last.yaw
         x[S.BG, 0] = last.gyro_bias_rad_s
         P[:3, :3] = np.array(last.cov_pose, dtype=float).reshape(3, 3)
+        if cp.wheel_travel_m is not None and cp.wheel_yaw is not None:
+            self._travel_prev = cp.wheel_travel_m
+            self._yaw_wheels = cp.wheel_yaw
+            self._imu_gap = True
 
     def _start(self, t: float) -> None:
         """First sample: choose the bias prior by whether the calibration is from this stream."""

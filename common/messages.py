@@ -20,6 +20,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "CalibrationQuality",
     "FusedOdometry",
+    "FusionCheckpoint",
     "ImuCalibration",
     "ImuSample",
     "Message",
@@ -172,6 +173,20 @@ class ImuCalibration(Message, kw_only=True):
     mount_rpy_deg: Vec3 = (0.0, 0.0, 0.0)  # mounting as roll, pitch, yaw (display only)
     wheel_latency_s: float = 0.0  # how much later the wheel readings arrive than this IMU's
     quality: CalibrationQuality | None = None
+
+
+class FusionCheckpoint(Message, kw_only=True):
+    """What a restarted fusion resumes from (``chairodom fusion --state FILE``).
+
+    ``fused``: the last published estimate; ``wheel_travel_m`` / ``wheel_yaw``: the
+    wheel odometry's odometer and heading at that moment (m, rad; None before any
+    wheel reading), so that the first wheel reading after the restart tells how far
+    the chair went while no fusion ran.
+    """
+
+    fused: FusedOdometry
+    wheel_travel_m: float | None = None
+    wheel_yaw: float | None = None
 
 
 class StartSignal(Message, kw_only=True):

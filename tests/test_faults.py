@@ -13,6 +13,7 @@ from chairodom.bus import Keys, open_session
 from chairodom.calibration_store import save_calibration
 from chairodom.common.messages import (
     FusedOdometry,
+    FusionCheckpoint,
     ImuCalibration,
     ImuSample,
     StageHealth,
@@ -46,6 +47,8 @@ def _drive(session, t0: float, t1: float, travel0: float, v: float = 0.5) -> flo
 
 
 def test_a_killed_fusion_resumes_from_its_checkpoint(tmp_path: Path) -> None:
+    """kill -9 mid-drive; restarted with the same --state it goes on where the chair is,
+    not at the origin."""
     cal = tmp_path / "cal.json"
     save_calibration(cal, LEVEL)
     state = tmp_path / "fusion-state.json"
@@ -68,8 +71,12 @@ def test_a_killed_fusion_resumes_from_its_checkpoint(tmp_path: Path) -> None:
             wait_for(lambda: bool(fused) and fused[-1].t >= 3.9, 20, "the drive fused")
             before = fused[-1]
             assert before.x > 1.0
-            wait_for(lambda: state.exists() and msgspec.json.decode(
-                state.read_bytes(), type=FusedOdometry).t >= 3.9, 10, "the checkpoint")  # fmt: skip
+
+            def saved() -> float:
+                cp = msgspec.json.decode(state.read_bytes(), type=FusionCheckpoint)
+                return cp.t if state.exists() else 0.0
+
+            wait_for(lambda: state.exists() and saved() >= 3.9, 10, "the checkpoint")
             fusion.send_signal(signal.SIGKILL)
             fusion.wait(10)
         finally:
@@ -80,9 +87,12 @@ def test_a_killed_fusion_resumes_from_its_checkpoint(tmp_path: Path) -> None:
             wait_for(lambda: bool(health), 30, "the restarted fusion's health")
             _drive(s, 4.0, 5.0, travel)
             wait_for(lambda: len(fused) > n and fused[-1].t >= 4.9, 20, "the drive after it")
-        after = fused[n]
-    assert abs(after.x - before.x) < 0.05, (before.x, after.x)  # resumed, no jump to 0
-    assert fused[-1].x > before.x + 0.3  # and drives on from there
+    # The drive is x = 0.5 t (+ the offset the first run found). The checkpoint is up to
+    # a second old: the first wheel reading after the restart bridges the rest.
+    c = before.x - 0.5 * before.t
+    after = next(f for f in fused[n:] if f.t >= 4.1)
+    assert abs(after.x - 0.5 * after.t - c) < 0.05, (before, after)  # resumed, no jump to 0
+    assert abs(fused[-1].x - 0.5 * fused[-1].t - c) < 0.05  # and drives on from there
 
 
 class _Chair:

@@ -15,6 +15,7 @@ from chairodom.common.messages import (
     SCHEMA_VERSION,
     CalibrationQuality,
     FusedOdometry,
+    FusionCheckpoint,
     ImuCalibration,
     ImuSample,
     Message,
@@ -171,6 +172,24 @@ CASES: list[tuple[Message, set[str]]] = [
             cov=(0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.001),
         ),
         names_of("t schema source x y yaw cov has_yaw"),
+    ),
+    (
+        FusionCheckpoint(
+            t=22.0,
+            fused=FusedOdometry(
+                t=22.0,
+                x=1.0,
+                y=2.0,
+                yaw=0.3,
+                vx=0.5,
+                wz=0.0,
+                cov_pose=(0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.001),
+                var_vx=0.01,
+            ),
+            wheel_travel_m=11.5,
+            wheel_yaw=0.31,
+        ),
+        names_of("t schema fused wheel_travel_m wheel_yaw"),
     ),
 ]
 IDS = [f"{type(m).__name__}-{i}" for i, (m, _) in enumerate(CASES)]

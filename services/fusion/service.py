@@ -31,7 +31,9 @@ from chairodom.calibration_store import load_calibration
 from chairodom.common.errors import DecodeError
 from chairodom.common.merge import TimeMerger
 from chairodom.common.messages import (
+    SCHEMA_VERSION,
     FusedOdometry,
+    FusionCheckpoint,
     ImuCalibration,
     ImuSample,
     PoseFix,
@@ -157,11 +159,12 @@ class _Loop:
         self.stage = FusionStage(first, more=more)
         self.latency = first.wheel_latency_s
         log.info("fusing IMUs %s (wheel latency %.3f s)", ",".join(self.o.imus), self.latency)
-        last = _load_state(self.o.state)
-        if last is not None:
-            self.stage.engine.resume(last)
+        cp = _load_state(self.o.state)
+        if cp is not None:
+            self.stage.engine.resume(cp)
+            f = cp.fused
             log.info("resumed from %s: x %.3f m, y %.3f m, yaw %.3f rad (t %.3f)",
-                     self.o.state, last.x, last.y, last.yaw, last.t)  # fmt: skip
+                     self.o.state, f.x, f.y, f.yaw, f.t)  # fmt: skip
         for k, p, t in self.pending:
             self._take(k, p, t)
         self.pending.clear()
@@ -256,7 +259,8 @@ class _Loop:
                 )
             return False
         if done or self.health.due():
-            _save_state(self.o.state, self.last)
+            if self.last is not None and self.o.state is not None:
+                _save_state(self.o.state, self.stage.engine.checkpoint(self.last))
             st = self.stage
             counts = (
                 st.counts.as_dict()
@@ -274,29 +278,32 @@ class _Loop:
         return done
 
 
-def _load_state(path: Path | None) -> FusedOdometry | None:
+def _load_state(path: Path | None) -> FusionCheckpoint | None:
     """The checkpoint, if there is a sound one (a bad one is reported, not fatal)."""
     if path is None or not path.exists():
         return None
     try:
-        last = msgspec.json.decode(path.read_bytes(), type=FusedOdometry)
+        cp = msgspec.json.decode(path.read_bytes(), type=FusionCheckpoint)
     except (OSError, msgspec.DecodeError) as err:
         log.warning("ignoring the state file %s: %s", path, err)
         return None
-    numbers = (last.x, last.y, last.yaw, last.gyro_bias_rad_s, *last.cov_pose)
-    if len(last.cov_pose) != 9 or not all(math.isfinite(v) for v in numbers):
+    f = cp.fused
+    numbers = (f.x, f.y, f.yaw, f.gyro_bias_rad_s, *f.cov_pose, cp.wheel_travel_m or 0.0,
+               cp.wheel_yaw or 0.0)  # fmt: skip
+    if cp.schema != SCHEMA_VERSION or len(f.cov_pose) != 9:
+        log.warning("ignoring the state file %s: schema %d or its covariance", path, cp.schema)
+        return None
+    if not all(math.isfinite(v) for v in numbers):
         log.warning("ignoring the state file %s: not finite", path)
         return None
-    return last
+    return cp
 
 
-def _save_state(path: Path | None, last: FusedOdometry | None) -> None:
+def _save_state(path: Path, cp: FusionCheckpoint) -> None:
     """Written whole (temp file + rename): a kill at any moment leaves the last good one."""
-    if path is None or last is None:
-        return
     tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_bytes(msgspec.json.encode(last))
+        tmp.write_bytes(msgspec.json.encode(cp))
         os.replace(tmp, path)
     except OSError as err:
         log.warning("cannot write the state file %s: %s", path, err)
