@@ -115,6 +115,7 @@ class FusionEngine:
         self._calm_s = 0.0  # how long the chair has not been turning (s)
         self._imu_gap = False  # the IMU stream had a gap the wheels have not bridged yet
         self._yaw_wheels: float | None = None  # the wheel odometry's heading, last reading
+        self._resumed_track = 0.0  # the track width learnt before a restart (m; 0: none)
         self.counts = {
             "imu": 0, "wheels": 0, "stale": 0, "gap": 0, "slip": 0, "gated": 0,
             "pose": 0, "pose_gated": 0, "bridged": 0, "wheels_only": 0,
@@ -144,11 +145,16 @@ class FusionEngine:
         self._prev = (w, f)
         return self._output(t, gap)
 
-    def checkpoint(self, last: FusedOdometry) -> FusionCheckpoint:
-        """What a restarted engine needs to go on from ``last`` (see :meth:`resume`)."""
-        travel = self._travel_prev if self._psi_wheel is not None else None
+    def checkpoint(self) -> FusionCheckpoint | None:
+        """What a restarted engine needs to go on from here (see :meth:`resume`): the
+        estimate now and the wheel odometry it has taken in, consistent with each other.
+        None before the first IMU sample."""
+        if self.t is None:
+            return None
+        now = self._output(self.t, False)
+        travel = self._travel_prev if self._yaw_wheels is not None else None
         return FusionCheckpoint(
-            t=last.t, fused=last, wheel_travel_m=travel, wheel_yaw=self._yaw_wheels
+            t=self.t, fused=now, wheel_travel_m=travel, wheel_yaw=self._yaw_wheels
         )
 
     def resume(self, cp: FusionCheckpoint) -> None:
@@ -163,6 +169,7 @@ class FusionEngine:
         x[S.X, 0], x[S.Y, 0], x[S.YAW, 0] = last.x, last.y, last.yaw
         x[S.BG, 0] = last.gyro_bias_rad_s
         P[:3, :3] = np.array(last.cov_pose, dtype=float).reshape(3, 3)
+        self._resumed_track = last.track_width_m  # the learnt one, for the bridge
         if cp.wheel_travel_m is not None and cp.wheel_yaw is not None:
             self._travel_prev = cp.wheel_travel_m
             self._yaw_wheels = cp.wheel_yaw
@@ -200,16 +207,20 @@ class FusionEngine:
         self._w_n += 1
         self._w_last = w_v
 
-    def on_wheels(self, w: WheelOdometry) -> FusedOdometry | None:
-        """Correct the state with one wheel interval. While the IMU is silent (longer than
-        ``max_imu_gap_s``) the wheels carry the estimate alone: then this returns it
-        (degraded), as ``on_imu`` does otherwise."""
+    def on_wheels(self, w: WheelOdometry, imu_silent: bool | None = None) -> FusedOdometry | None:
+        """Correct the state with one wheel interval. While the IMU is silent the wheels
+        carry the estimate alone: then this returns it (degraded), as ``on_imu`` does
+        otherwise. Silent: ``imu_silent`` when the caller knows (live, from arrival
+        times: an IMU stream merely delayed must not be overtaken, its samples would all
+        be stale), else judged by the stamps (the reading more than ``max_imu_gap_s``
+        after the last IMU sample: right when the streams come in time order)."""
         t_w = w.t - self.latency  # the reading's true instant, on the IMU's clock
         if self.t is None or t_w < self.t - self.cfg.max_wheel_lag_s:
             self.counts["stale"] += 1
             return None
-        imu_silent = t_w - self._t_imu > self.cfg.max_imu_gap_s
-        if imu_silent:
+        if imu_silent is None:
+            imu_silent = t_w - self._t_imu > self.cfg.max_imu_gap_s
+        if imu_silent and t_w > self.t:
             self.t = t_w  # the filter moves on with the wheels ...
             self._imu_gap = True  # ... which bridge the time without the IMU
             self.counts["wheels_only"] += 1
@@ -224,7 +235,7 @@ class FusionEngine:
         self._w_int = self._a_int = self._w_dt = 0.0
         self._w_n = 0
         self._t_wheel = t_w
-        return self._output(t_w, True) if imu_silent else None
+        return self._output(t_w, True) if imu_silent and self.t == t_w else None
 
     def _slip_check(self, w: WheelOdometry, t_w: float) -> None:
         """Pass the interval through the slip monitor; the released ones update the EKF."""
@@ -269,7 +280,7 @@ class FusionEngine:
         if self._yaw_wheels is None:
             return
         dyaw = w.yaw - self._yaw_wheels
-        learnt = self._track_width()
+        learnt = self._track_width() or self._resumed_track
         if learnt and w.track_width_m:
             dyaw *= w.track_width_m / learnt  # the wheel odometry's yaw is for the tape track
         self.ekf.coast(self._odo, self.t - t_w, dyaw)  # type: ignore[operator]

@@ -224,7 +224,7 @@ class _Loop:
         stage, pub = self.stage, self.pub
         for which, msg in self.merger.pop(now):
             if which == "wheels":
-                out = stage.on_wheels(msg)  # type: ignore[union-attr, arg-type]
+                out = stage.on_wheels(msg, self._imu_silent(now))  # type: ignore[union-attr, arg-type]
                 if out is not None:  # the IMU is silent: the wheels carry the estimate
                     pub.put(encode(out))
                     self.last = out
@@ -235,6 +235,16 @@ class _Loop:
                 if out is not None:
                     pub.put(encode(out))
                     self.last = out
+
+    def _imu_silent(self, now: float) -> bool | None:
+        """Live: whether the first IMU has been silent (arrivals, wall clock) for longer
+        than the engine's IMU gap. Waiting for certainty (replays): the stamps decide,
+        as in the offline replay."""
+        if self.o.max_wait_s is None:
+            return None
+        gap = self.stage.engine.cfg.max_imu_gap_s  # type: ignore[union-attr]
+        seen = self.seen.get(f"imu:{self.o.imus[0]}")
+        return seen is not None and now - seen > gap
 
     def _silent(self, now: float, after_s: float = 1.0) -> list[str]:
         """The streams that have spoken before and not for ``after_s``: what degrades."""
@@ -259,8 +269,9 @@ class _Loop:
                 )
             return False
         if done or self.health.due():
-            if self.last is not None and self.o.state is not None:
-                _save_state(self.o.state, self.stage.engine.checkpoint(self.last))
+            cp = self.stage.engine.checkpoint() if self.o.state is not None else None
+            if cp is not None:
+                _save_state(self.o.state, cp)  # type: ignore[arg-type]
             st = self.stage
             counts = (
                 st.counts.as_dict()

@@ -68,14 +68,15 @@ class FusionStage:
         self.counts.published()
         return out
 
-    def on_wheels(self, w: WheelOdometry) -> FusedOdometry | None:
-        """Corrects the state; returns an estimate only while the IMU is silent."""
+    def on_wheels(self, w: WheelOdometry, imu_silent: bool | None = None) -> FusedOdometry | None:
+        """Corrects the state; returns an estimate only while the IMU is silent (see
+        :meth:`FusionEngine.on_wheels`)."""
         self.counts.received()
         reason = check_wheel_odometry(w) or self.stamps["wheels"].check(w.t)
         if reason is not None:
             self.counts.reject(reason, f"wheels t={w.t}")
             return None
-        out = self.engine.on_wheels(w)
+        out = self.engine.on_wheels(w, imu_silent)
         if out is not None:
             self.counts.published()
         return out
