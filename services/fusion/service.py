@@ -32,7 +32,6 @@ from chairodom.common.errors import DecodeError
 from chairodom.common.merge import TimeMerger
 from chairodom.common.messages import (
     SCHEMA_VERSION,
-    FusedOdometry,
     FusionCheckpoint,
     ImuCalibration,
     ImuSample,
@@ -139,7 +138,6 @@ class _Loop:
         self.pending: list[tuple[str, bytes, float]] = []  # inputs before the calibrations
         self.rejected_decode = 0
         self.next_ask = 0.0
-        self.last: FusedOdometry | None = None  # the last published estimate
         self.seen: dict[str, float] = {}  # stream -> when its last message arrived (monotonic)
         for c in cals:
             self._calibration(c)
@@ -227,14 +225,12 @@ class _Loop:
                 out = stage.on_wheels(msg, self._imu_silent(now))  # type: ignore[union-attr, arg-type]
                 if out is not None:  # the IMU is silent: the wheels carry the estimate
                     pub.put(encode(out))
-                    self.last = out
             elif which == "pose":
                 stage.on_pose(msg)  # type: ignore[union-attr, arg-type]
             else:
                 out = stage.on_imu(msg)  # type: ignore[union-attr, arg-type]
                 if out is not None:
                     pub.put(encode(out))
-                    self.last = out
 
     def _imu_silent(self, now: float) -> bool | None:
         """Live: whether the first IMU has been silent (arrivals, wall clock) for longer
