@@ -382,6 +382,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--seconds", type=float, default=20.0, help="latency: per rate")
 
+    def config_arg(sp: argparse.ArgumentParser, env: str, what: str) -> None:
+        """``--config FILE``, defaulting to ``$env``: the secure mode's Zenoh files."""
+        sp.add_argument(
+            "--config",
+            dest="zenoh_config",
+            type=Path,
+            metavar="FILE",
+            default=os.environ.get(env) or None,
+            help=f"{what}; default ${env}",
+        )
+
     def bus_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
             "--connect",
@@ -390,15 +401,8 @@ def _parser() -> argparse.ArgumentParser:
             help="router endpoint, e.g. tcp/192.168.1.20:7447 (default loopback)",
         )
         sp.add_argument("--chair", default="chair0", help="chair id in the key expressions")
-        sp.add_argument(
-            "--config",
-            dest="zenoh_config",
-            type=Path,
-            metavar="FILE",
-            default=os.environ.get("CHAIRODOM_ZENOH_CONFIG") or None,
-            help="Zenoh client configuration (chairodom secure init writes them; "
-            "default $CHAIRODOM_ZENOH_CONFIG)",
-        )
+        config_arg(sp, "CHAIRODOM_ZENOH_CONFIG", "Zenoh client configuration (chairodom "
+                   "secure init writes them)")  # fmt: skip
 
     def source_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--source", default="sim", help="sim, replay:DATASET_DIR or bus")
@@ -421,15 +425,8 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help=f"default {DEFAULT_LISTEN} (with --config: the file's)",
     )
-    sp.add_argument(
-        "--config",
-        dest="zenoh_config",
-        type=Path,
-        metavar="FILE",
-        default=os.environ.get("CHAIRODOM_ROUTER_CONFIG") or None,
-        help="Zenoh router configuration, e.g. the secure one of chairodom secure init "
-        "(default $CHAIRODOM_ROUTER_CONFIG)",
-    )
+    config_arg(sp, "CHAIRODOM_ROUTER_CONFIG", "Zenoh router configuration, e.g. the secure "
+               "one of chairodom secure init")  # fmt: skip
 
     sp = add("secure", _secure, "Create TLS certificates, users and access control.")
     sp.add_argument("action", choices=["init"])
