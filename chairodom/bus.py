@@ -13,6 +13,7 @@ Key expressions (``{chair}`` from ``--chair``, default ``chair0``)::
     wheelchair/{chair}/odom/wheels             WheelOdometry
     wheelchair/{chair}/odom/fused              FusedOdometry (one per IMU sample)
     wheelchair/{chair}/calibration/imu/{imu}   queryable: ImuCalibration
+    wheelchair/{chair}/history/{stream}        queryable: the last 10 s of imu/{imu}, odom/wheels
     wheelchair/{chair}/health/{service}        StageHealth each second + a liveliness token
     wheelchair/{chair}/control/start           StartSignal: when a run's sources start
 
@@ -86,6 +87,11 @@ class Keys:
 
     def odom_fused(self) -> str:
         return self._k("odom", "fused")
+
+    def history(self, stream: str) -> str:
+        """Queryable: the last seconds a service published on ``stream`` (e.g. ``imu/0``,
+        ``odom/wheels``), for a restarted fusion; ``?since=<t>``."""
+        return self._k("history", stream)
 
     def pose(self, source: str = "*") -> str:
         """Absolute pose fixes (:class:`PoseFix`, odometry frame) from ``source``."""

@@ -116,6 +116,7 @@ class FusionEngine:
         self._imu_gap = False  # the IMU stream had a gap the wheels have not bridged yet
         self._yaw_wheels: float | None = None  # the wheel odometry's heading, last reading
         self._resumed_track = 0.0  # the track width learnt before a restart (m; 0: none)
+        self._resume_t = math.inf  # the checkpoint's time, when resumed
         self.counts = {
             "imu": 0, "wheels": 0, "stale": 0, "gap": 0, "slip": 0, "gated": 0,
             "pose": 0, "pose_gated": 0, "bridged": 0, "wheels_only": 0,
@@ -135,6 +136,9 @@ class FusionEngine:
         if self.t is None:
             self._start(t)
             self.tilt.start(f)
+            # Resumed: if the IMU samples since the checkpoint are lost (no history to
+            # replay), the first wheel reading bridges the time; if not, the gyro has it.
+            self._imu_gap = t - self._resume_t > self.cfg.max_imu_gap_s
         elif t - self.t > self.cfg.max_imu_gap_s:
             gap = True
             self.counts["gap"] += 1
@@ -159,21 +163,22 @@ class FusionEngine:
 
     def resume(self, cp: FusionCheckpoint) -> None:
         """Continue from a previous run's checkpoint (a crash, a restart): its pose, the
-        pose's covariance and the gyro bias, instead of the origin; the first wheel
-        reading then bridges the time nothing ran, as after an IMU gap. Before the first
-        IMU sample only."""
+        pose's covariance, the speed and the gyro bias, instead of the origin. If the
+        first IMU sample comes much later than the checkpoint (nobody replayed what the
+        sources published meanwhile), the first wheel reading bridges the time, as after
+        an IMU gap. Before the first IMU sample only."""
         if self.t is not None:
             raise RuntimeError("resume() must come before the first IMU sample")
         last = cp.fused
         x, P = self.ekf.x, self.ekf.P
         x[S.X, 0], x[S.Y, 0], x[S.YAW, 0] = last.x, last.y, last.yaw
-        x[S.BG, 0] = last.gyro_bias_rad_s
+        x[S.V, 0], x[S.BG, 0] = last.vx, last.gyro_bias_rad_s
+        self._resume_t = cp.t
         P[:3, :3] = np.array(last.cov_pose, dtype=float).reshape(3, 3)
         self._resumed_track = last.track_width_m  # the learnt one, for the bridge
         if cp.wheel_travel_m is not None and cp.wheel_yaw is not None:
             self._travel_prev = cp.wheel_travel_m
             self._yaw_wheels = cp.wheel_yaw
-            self._imu_gap = True
 
     def _start(self, t: float) -> None:
         """First sample: choose the bias prior by whether the calibration is from this stream."""

@@ -13,9 +13,11 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
+import msgspec
 import zenoh
 
 from chairodom.bus import Keys, StopFlag
@@ -23,7 +25,7 @@ from chairodom.common.errors import DecodeError
 from chairodom.common.messages import Message, StartSignal, decode
 from chairodom.sources import play
 
-__all__ = ["StartGate", "pump_bus", "pump_rows"]
+__all__ = ["History", "StartGate", "pump_bus", "pump_rows"]
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger("chairodom.services")
@@ -56,6 +58,38 @@ class StartGate:
                 self._sub.undeclare()
                 return self._at
         return None
+
+
+class History:
+    """The last ``keep_s`` seconds of what a service published on one key, served on
+    ``history/<stream>``: a fusion restarted after a crash asks for what it missed
+    since its checkpoint (``?since=<t>``) and replays it before going live. One reply:
+    a MessagePack list of the payloads, in the order they were published."""
+
+    def __init__(self, session: zenoh.Session, key: str, keep_s: float = 10.0) -> None:
+        self.keep_s = keep_s
+        self._items: deque[tuple[float, bytes]] = deque()
+        self._lock = threading.Lock()
+        self._queryable = session.declare_queryable(key, self._serve)
+
+    def add(self, t: float, payload: bytes) -> None:
+        with self._lock:
+            self._items.append((t, payload))
+            while self._items and self._items[0][0] < t - self.keep_s:
+                self._items.popleft()
+
+    def _serve(self, query: zenoh.Query) -> None:
+        try:
+            since = float(query.parameters.get("since") or "-inf")
+        except ValueError:
+            query.reply_err(b"since=<seconds>")
+            return
+        with self._lock:
+            batch = [p for t, p in self._items if t > since]
+        query.reply(query.key_expr, msgspec.msgpack.encode(batch))
+
+    def close(self) -> None:
+        self._queryable.undeclare()
 
 
 def pump_bus(

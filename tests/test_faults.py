@@ -234,12 +234,14 @@ def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
     to use). Against the offline replay of the same run: the pose just after each outage
     and at the end.
 
-    Measured: 0.0-0.3 cm 0.5 s after the router's and the fusion's outages, but 8-15 cm
-    at the end, where the issue asks 5: the restart fell in an in-place turn that the
-    wheels had to bridge (0.2 deg of heading from the learnt track width, ~4.5 cm by
-    the end), and the 5 s without wheels leaves 3-10 cm (where the freeze falls on the
-    route moves with the processes' start-up). The final bound is a guard against
-    regressions (a lost bridge costs metres), not the issue's 5 cm."""
+    Measured (4 runs): 0.0-0.3 cm 0.5 s after the router's and the fusion's outages (the
+    restarted fusion replays the sources' history since its checkpoint), 2.7-8.7 cm just
+    before the wheels freeze, 5.5-9.2 cm at the end, where the issue asks 5: the 5 s
+    without wheels adds several centimetres (their readings come back complete but too
+    late to use), and where the faults fall on the route moves with the processes'
+    start-up. The final bound is a guard against regressions (a lost bridge costs
+    metres), not the issue's 5 cm.
+    """
     from chairodom.dataset import load_run
     from chairodom.replay import replay_run
     from chairodom.sim import simulate
@@ -301,12 +303,14 @@ def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
 
     rows = {name: outage(t) for name, t in (("router", 15.0), ("fusion", 28.0))}
     final = err(live[-1])
+    pre_freeze = err(next(f for a, f in arrivals if a > 39.5))
     lost = len(offline) - len(live)
     print(
         "\n" + "; ".join(f"{n} outage {o:.2f} s, error 0.5 s after {e * 100:.1f} cm"
                          for n, (o, e) in rows.items())
-        + f"; wheels frozen 5 s; {lost} of {len(offline)} fused poses missing; final pose "
-        f"{final * 100:.1f} cm from the fault-free replay"
+        + f"; {pre_freeze * 100:.1f} cm before the wheels froze for 5 s; {lost} of "
+        f"{len(offline)} fused poses missing; final pose {final * 100:.1f} cm from the "
+        "fault-free replay"
     )  # fmt: skip
     assert all(e < 0.02 for _, e in rows.values()), rows
     assert final < 0.25

@@ -17,7 +17,7 @@ from chairodom.common.errors import ConfigError
 from chairodom.common.kinematics import DiffDriveGeometry
 from chairodom.common.messages import RawWheels, encode
 from chairodom.services.encoder.stage import EncoderStage
-from chairodom.services.shell import StartGate, pump_bus, pump_rows
+from chairodom.services.shell import History, StartGate, pump_bus, pump_rows
 from chairodom.sources import SourceOptions
 
 if TYPE_CHECKING:
@@ -112,11 +112,15 @@ class _Encoder:
         self.stage = EncoderStage(geometry)
         self.pub_raw = publisher(session, keys.raw_wheels(), lossless=o.source.lossless)
         self.pub_odom = publisher(session, keys.odom_wheels(), lossless=o.source.lossless)
+        self.history: History | None = None  # what it published lately, for a restart
 
     def handle(self, raw: RawWheels) -> None:
         out = self.stage.process(raw)
         if out is not None:
-            self.pub_odom.put(encode(out))
+            payload = encode(out)
+            self.pub_odom.put(payload)
+            if self.history is not None:
+                self.history.add(out.t, payload)
 
     def emit(self, raw: RawWheels) -> None:
         self.pub_raw.put(encode(raw))
@@ -158,6 +162,7 @@ def run(o: EncoderServiceOptions) -> int:
     with open_session(o.bus) as session:
         gate = StartGate(session, keys) if o.source.wait_start else None
         enc = _Encoder(o, geometry, kind, session, Health(session, keys, "encoder"), device)
+        enc.history = History(session, keys.history("odom/wheels"))
         if device is not None:
             _pump_device(device, enc.emit, enc.report, stop)
         elif o.source.kind == "bus":

@@ -26,7 +26,7 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from chairodom.bus import BusOptions, Health, StopFlag, open_session, publisher
+from chairodom.bus import BusOptions, Health, Keys, StopFlag, open_session, publisher
 from chairodom.calibration_store import load_calibration
 from chairodom.common.errors import DecodeError
 from chairodom.common.merge import TimeMerger
@@ -109,11 +109,25 @@ def run(o: FusionServiceOptions) -> int:
                 for i in missing:
                     session.get(keys.calibration(i), on_reply)
 
-            _Loop(o, cals, pub, health, ask).run(inbox, stop)
+            _Loop(o, cals, pub, health, ask, _fetcher(session, keys)).run(inbox, stop)
         finally:
             for sub in subs:
                 sub.undeclare()
     return 0
+
+
+def _fetcher(session: zenoh.Session, keys: Keys) -> Callable[[str, float], list[bytes]]:
+    def fetch(stream: str, since: float) -> list[bytes]:
+        """What a source published on ``stream`` after ``since`` (its history)."""
+        for r in session.get(f"{keys.history(stream)}?since={since!r}", timeout=1.0):
+            if r.ok is not None:
+                try:
+                    return msgspec.msgpack.decode(r.ok.payload.to_bytes(), type=list[bytes])
+                except msgspec.DecodeError as err:
+                    log.warning("bad history of %s: %s", stream, err)
+        return []
+
+    return fetch
 
 
 class _Loop:
@@ -126,8 +140,9 @@ class _Loop:
         pub: zenoh.Publisher,
         health: Health,
         ask: Callable[[list[str]], object],
+        fetch: Callable[[str, float], list[bytes]] | None = None,
     ) -> None:
-        self.o, self.pub, self.health, self.ask = o, pub, health, ask
+        self.o, self.pub, self.health, self.ask, self.fetch = o, pub, health, ask, fetch
         self.sources = o.sources()
         self.merger: TimeMerger[object] = TimeMerger(
             o.max_wait_s, [f"imu:{i}" for i in o.imus] + ["wheels"], optional=["pose"]
@@ -139,6 +154,7 @@ class _Loop:
         self.rejected_decode = 0
         self.next_ask = 0.0
         self.seen: dict[str, float] = {}  # stream -> when its last message arrived (monotonic)
+        self.replayed: dict[str, float] = {}  # stream -> last stamp taken from its history
         for c in cals:
             self._calibration(c)
 
@@ -163,9 +179,28 @@ class _Loop:
             f = cp.fused
             log.info("resumed from %s: x %.3f m, y %.3f m, yaw %.3f rad (t %.3f)",
                      self.o.state, f.x, f.y, f.yaw, f.t)  # fmt: skip
+            self._replay_history(cp.t)
         for k, p, t in self.pending:
             self._take(k, p, t)
         self.pending.clear()
+
+    def _replay_history(self, since: float) -> None:
+        """What the sources published while no fusion ran, from their histories: taken
+        in before anything live, so the restart loses nothing the sources still hold."""
+        if self.fetch is None:
+            return
+        now = time.monotonic()
+        streams = {f"imu:{i}": f"imu/{i}" for i in self.o.imus} | {"wheels": "odom/wheels"}
+        for kind, stream in streams.items():
+            payloads = self.fetch(stream, since)
+            for p in payloads:
+                try:
+                    self._take(kind, p, now)
+                except DecodeError:
+                    self.rejected_decode += 1
+            if payloads:
+                self.replayed[kind] = self.merger.last_key[kind]
+            log.info("history of %s: %d messages since t=%.3f", stream, len(payloads), since)
 
     def _take(self, kind: str, payload: bytes, now: float) -> None:
         """One inbox item into the merger (raises DecodeError for a bad payload)."""
@@ -183,14 +218,16 @@ class _Loop:
             return
         elif kind == "wheels":
             w = decode(payload, WheelOdometry)
-            m.push("wheels", w.t - self.latency, w, now)
+            if w.t - self.latency > self.replayed.get("wheels", -math.inf):
+                m.push("wheels", w.t - self.latency, w, now)
             self.seen["wheels"] = now
         elif kind == "pose":
             p = decode(payload, PoseFix)
             m.push("pose", p.t, p, now)
         else:
             s = decode(payload, ImuSample)
-            m.push(kind, s.t, s, now)
+            if s.t > self.replayed.get(kind, -math.inf):  # not one the history gave already
+                m.push(kind, s.t, s, now)
             self.seen[kind] = now
 
     def run(self, inbox: queue.SimpleQueue[tuple[str, bytes]], stop: StopFlag) -> None:

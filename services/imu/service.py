@@ -23,7 +23,7 @@ from chairodom.common.calibration import OnlineCalibrator
 from chairodom.common.errors import ConfigError
 from chairodom.common.messages import ImuCalibration, RawImu, encode
 from chairodom.services.imu.stage import ImuStage
-from chairodom.services.shell import StartGate, pump_bus, pump_rows
+from chairodom.services.shell import History, StartGate, pump_bus, pump_rows
 from chairodom.sources import SourceOptions
 
 if TYPE_CHECKING:
@@ -81,6 +81,7 @@ class _Imu:
         self.pub_raw = publisher(session, keys.raw_imu(o.imu), lossless=o.source.lossless)
         self.pub_imu = publisher(session, keys.imu(o.imu), lossless=o.source.lossless)
         self.pub_cal = publisher(session, keys.calibration(o.imu), lossless=True)
+        self.history: History | None = None  # what it published lately, for a restart
         self.cal_key = keys.calibration(o.imu)
         if cal is not None:
             self.pub_cal.put(encode(cal))  # whoever listens learns it at once
@@ -101,7 +102,10 @@ class _Imu:
             log.info("calibrated, mount rpy %s deg", [round(a, 2) for a in found.mount_rpy_deg])
         out = self.stage.process(raw)
         if out is not None:
-            self.pub_imu.put(encode(out))
+            payload = encode(out)
+            self.pub_imu.put(payload)
+            if self.history is not None:
+                self.history.add(out.t, payload)
 
     def emit(self, raw: RawImu) -> None:
         self.pub_raw.put(encode(raw))
@@ -159,6 +163,7 @@ def run(o: ImuServiceOptions) -> int:
         health = Health(session, keys, "imu" if o.imu == "0" else f"imu{o.imu}")
         imu = _Imu(o, cal, session, health)
         queryable = session.declare_queryable(keys.calibration(o.imu), imu.serve)
+        imu.history = History(session, keys.history(f"imu/{o.imu}"))
         try:
             if device is not None:
                 _pump_device(device, imu, stop)
@@ -176,5 +181,6 @@ def run(o: ImuServiceOptions) -> int:
                     pump_rows(rows, imu.make, imu.emit, imu.report, stop, **schedule)
                     imu.report(0, "done", force=True)
         finally:
+            imu.history.close()
             queryable.undeclare()
     return 0
