@@ -234,9 +234,9 @@ def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
     to use). Against the offline replay of the same run: the pose just after each outage
     and at the end.
 
-    Measured (4 runs): 0.0-0.3 cm 0.5 s after the router's and the fusion's outages (the
-    restarted fusion replays the sources' history since its checkpoint), 2.7-8.7 cm just
-    before the wheels freeze, 5.5-9.2 cm at the end, where the issue asks 5: the 5 s
+    Measured (2 runs): 0.0-0.1 cm 0.5 s after the router's and the fusion's outages (the
+    restarted fusion replays the sources' history since its checkpoint), 2.7-3.4 cm just
+    before the wheels freeze, 9.2-11.9 cm at the end, where the issue asks 5: the 5 s
     without wheels adds several centimetres (their readings come back complete but too
     late to use), and where the faults fall on the route moves with the processes'
     start-up. The final bound is a guard against regressions (a lost bridge costs
