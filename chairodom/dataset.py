@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,6 +37,7 @@ __all__ = [
     "meta_from_dict",
     "read_meta",
     "read_table",
+    "write_bytes_atomic",
     "write_csv",
     "write_json_atomic",
     "write_run",
@@ -313,18 +314,18 @@ def load_run(directory: str | os.PathLike[str]) -> Run:
 
 
 @contextmanager
-def _atomic(path: Path) -> Iterator[TextIO]:
-    """A text file that appears at ``path`` whole, or not at all.
+def _atomic(path: Path, mode: int = 0o666, binary: bool = False) -> Iterator[Any]:
+    """A file that appears at ``path`` whole, or not at all.
 
-    Written beside the target and renamed over it; created with the process's
-    umask (tempfile's 0600 would make outputs unreadable to other users);
-    removed again if writing fails.
+    Written beside the target and renamed over it; created with ``mode`` under the
+    process's umask (tempfile's 0600 would make outputs unreadable to other users;
+    keys and passwords ask for 0600); removed again if writing fails.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
+        with os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8") as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
@@ -345,6 +346,12 @@ def write_csv(path: Path, columns: tuple[str, ...], data: Array, fmt: str | list
         if len(data):
             # One formatting pass over the whole table: twice as fast as savetxt's row loop.
             f.write((row * len(data)) % tuple(np.asarray(data, dtype=float).ravel().tolist()))
+
+
+def write_bytes_atomic(path: Path, data: bytes, mode: int = 0o666) -> None:
+    """Write ``data`` so that readers see the old file or the new one, never half."""
+    with _atomic(Path(path), mode, binary=True) as f:
+        f.write(data)
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:

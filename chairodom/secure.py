@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from chairodom.common.errors import ConfigError
+from chairodom.dataset import write_bytes_atomic
 
 __all__ = ["ROLES", "SecureFiles", "client_config", "init_secure", "router_config"]
 
@@ -122,12 +123,8 @@ def client_config(d: Path, user: str, password: str, endpoint: str) -> dict:
 
 
 def _write(path: Path, data: bytes, private: bool = False) -> None:
-    """Written whole (temp file + rename), a key readable by its owner only."""
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if private else 0o644)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    """Written whole; a key, password or config with one readable by its owner only."""
+    write_bytes_atomic(path, data, 0o600 if private else 0o644)
 
 
 def _certificates(hosts: list[str], days: int) -> tuple[bytes, bytes, bytes, bytes]:

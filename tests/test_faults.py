@@ -28,20 +28,29 @@ LEVEL = ImuCalibration(t=0.0, q_imu_to_base=(1.0, 0.0, 0.0, 0.0), gyro_bias_rad_
                        acc_bias_m_s2=(0, 0, 0))  # fmt: skip
 
 
+def _still_imu(t: float) -> bytes:
+    """An IMU sample of a level chair going straight (no rotation, no acceleration)."""
+    return encode(ImuSample(t=t, acc_m_s2=(0.0, 0.0, 9.81), gyro_rad_s=(0.0, 0.0, 0.0)))
+
+
+def _straight_wheels(t: float, travel: float, v: float) -> bytes:
+    """A 50 Hz wheel reading of a chair at ``v`` going straight, odometer ``travel``."""
+    return encode(WheelOdometry(
+        t=t, dt=0.02, x=travel, y=0.0, yaw=0.0, distance_m=travel, travel_m=travel,
+        moved=True, t_v=t - 0.01, vx=v, wz=0.0, left_m_s=v, right_m_s=v,
+        left_m=v * 0.02, right_m=v * 0.02))  # fmt: skip
+
+
 def _drive(session, t0: float, t1: float, travel0: float, v: float = 0.5) -> float:  # type: ignore[no-untyped-def]
     """Publish a straight drive at ``v`` from ``t0`` to ``t1`` (IMU 100 Hz, wheels 50 Hz)."""
     travel = travel0
     n = round((t1 - t0) * 100)
     for k in range(1, n + 1):
         t = t0 + k * 0.01
-        session.put(KEYS.imu(), encode(ImuSample(t=t, acc_m_s2=(0.0, 0.0, 9.81),
-                                                 gyro_rad_s=(0.0, 0.0, 0.0))))  # fmt: skip
+        session.put(KEYS.imu(), _still_imu(t))
         if k % 2 == 0:
             travel += v * 0.02
-            session.put(KEYS.odom_wheels(), encode(WheelOdometry(
-                t=t, dt=0.02, x=travel, y=0.0, yaw=0.0, distance_m=travel, travel_m=travel,
-                moved=True, t_v=t - 0.01, vx=v, wz=0.0, left_m_s=v, right_m_s=v,
-                left_m=v * 0.02, right_m=v * 0.02)))  # fmt: skip
+            session.put(KEYS.odom_wheels(), _straight_wheels(t, travel, v))
         if k % 20 == 0:
             time.sleep(0.002)  # let the fusion keep up; order is kept either way
     return travel
@@ -110,6 +119,14 @@ class _Chair:
         self.sent = {"imu": 0, "wheels": 0}
         self.thread = threading.Thread(target=self._run, daemon=True)
 
+    def cut(self, switch: str, seconds: float) -> tuple[float, float]:
+        """Silence one stream (``wheels_off``, ``imu_off``) for ``seconds``: (off, on)."""
+        setattr(self, switch, True)
+        off = time.monotonic()
+        time.sleep(seconds)
+        setattr(self, switch, False)
+        return off, time.monotonic()
+
     def _run(self) -> None:
         with open_session(bus(self.port)) as s:
             t0, k, travel = time.monotonic(), 0, 0.0
@@ -119,16 +136,12 @@ class _Chair:
                 while time.monotonic() - t0 < t:
                     time.sleep(0.001)
                 if not self.imu_off:
-                    s.put(KEYS.imu(), encode(ImuSample(t=t, acc_m_s2=(0.0, 0.0, 9.81),
-                                                       gyro_rad_s=(0.0, 0.0, 0.0))))  # fmt: skip
+                    s.put(KEYS.imu(), _still_imu(t))
                     self.sent["imu"] += 1
                 if k % 2 == 0:
                     travel += 0.5 * 0.02
                     if not self.wheels_off:
-                        s.put(KEYS.odom_wheels(), encode(WheelOdometry(
-                            t=t, dt=0.02, x=travel, y=0.0, yaw=0.0, distance_m=travel,
-                            travel_m=travel, moved=True, t_v=t - 0.01, vx=0.5, wz=0.0,
-                            left_m_s=0.5, right_m_s=0.5, left_m=0.01, right_m=0.01)))  # fmt: skip
+                        s.put(KEYS.odom_wheels(), _straight_wheels(t, travel, 0.5))
                         self.sent["wheels"] += 1
 
 
@@ -169,20 +182,10 @@ def test_router_restart_and_sensor_dropouts(tmp_path: Path) -> None:
                   f"{first[0] - t_kill:.2f} s after the kill, {first[0] - t_new:.2f} s after "
                   f"the restart")  # fmt: skip
             assert first[0] - t_new < 5.0
-            # 2. The wheels go silent for 5 s.
             time.sleep(1.0)
-            chair.wheels_off = True
-            t_cut = time.monotonic()
-            time.sleep(5.0)
-            chair.wheels_off = False
-            t_back = time.monotonic()
+            t_cut, t_back = chair.cut("wheels_off", 5.0)  # 2. the wheels silent for 5 s
             time.sleep(1.5)
-            # 3. The IMU goes silent for 3 s.
-            chair.imu_off = True
-            t_imu_cut = time.monotonic()
-            time.sleep(3.0)
-            chair.imu_off = False
-            t_imu_back = time.monotonic()
+            t_imu_cut, t_imu_back = chair.cut("imu_off", 3.0)  # 3. the IMU silent for 3 s
             time.sleep(1.5)
             chair.stopped.set()
             chair.thread.join(5)

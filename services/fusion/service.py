@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import queue
 import time
 from collections.abc import Callable
@@ -41,6 +40,7 @@ from chairodom.common.messages import (
     decode,
     encode,
 )
+from chairodom.dataset import write_bytes_atomic
 from chairodom.services.fusion.stage import FusionStage
 
 __all__ = ["FusionServiceOptions", "run"]
@@ -345,9 +345,7 @@ def _load_state(path: Path | None) -> FusionCheckpoint | None:
 
 def _save_state(path: Path, cp: FusionCheckpoint) -> None:
     """Written whole (temp file + rename): a kill at any moment leaves the last good one."""
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_bytes(msgspec.json.encode(cp))
-        os.replace(tmp, path)
+        write_bytes_atomic(path, msgspec.json.encode(cp))
     except OSError as err:
         log.warning("cannot write the state file %s: %s", path, err)
