@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from live import bus, chairodom, endpoint, free_port, processes, wait_for
 
-from chairodom.bus import Keys, open_session
+from chairodom.bus import Keys, open_session, publisher
 from chairodom.calibration_store import save_calibration
 from chairodom.common.messages import (
     FusedOdometry,
@@ -145,23 +145,36 @@ def test_malformed_payloads_are_counted_and_never_fatal(service: str, tmp_path) 
         s.declare_subscriber(
             out_key, lambda x: outputs.append(decode(x.payload.to_bytes(), out_type))
         )
-        pubs = {k: s.declare_publisher(k) for k in inputs}
+        # lossless, as the chair's own services publish: a dropped payload would be
+        # the bus's doing, not the service's, and break the count
+        pubs = {k: publisher(s, k, lossless=True) for k in inputs}
         wait_for(lambda: bool(health), 30, f"the {service}'s health")
 
         def accounted() -> int:
             c = health[-1].counts
-            return c.get("received", 0) + c.get("rejected_decode", 0)
+            return sum(c.get(k, 0) for k in ("received", "rejected_decode", "from_history"))
 
         @settings(max_examples=12, deadline=None, database=None,
                   suppress_health_check=list(HealthCheck))  # fmt: skip
         @given(st.data())
         def throw(data: st.DataObject) -> None:
-            for key, kind in inputs.items():
-                batch = data.draw(st.lists(payloads(kind), min_size=10, max_size=30))
+            # each example accounts for its own payloads: a miscount fails that example
+            # alone, not every one after it (which made the shrinking run for minutes)
+            # draw everything before sending anything: hypothesis may abandon an example
+            # in a draw, and what it had sent would go uncounted
+            batches = {
+                key: data.draw(st.lists(payloads(kind), min_size=10, max_size=30))
+                for key, kind in inputs.items()
+            }
+            base, n = accounted(), sum(len(b) for b in batches.values())
+            for key, batch in batches.items():
                 for p in batch:
                     pubs[key].put(p)
-                sent[0] += len(batch)
-            wait_for(lambda: accounted() == sent[0], 15, f"{sent[0]} payloads accounted")
+            sent[0] += n
+            try:
+                wait_for(lambda: accounted() - base == n, 15, f"{n} payloads accounted")
+            except AssertionError as e:
+                raise AssertionError(f"{e}: from {base}, now {health[-1].counts}") from None
             assert proc.poll() is None, f"{service} died"
 
         throw()

@@ -155,6 +155,7 @@ class _Loop:
         self.next_ask = 0.0
         self.seen: dict[str, float] = {}  # stream -> when its last message arrived (monotonic)
         self.replayed: dict[str, float] = {}  # stream -> last stamp taken from its history
+        self.from_history = 0  # live samples dropped as already replayed from a history
         for c in cals:
             self._calibration(c)
 
@@ -216,19 +217,32 @@ class _Loop:
         elif self.stage is None:
             self.pending.append((kind, payload, now))
             return
-        elif kind == "wheels":
-            w = decode(payload, WheelOdometry)
-            if w.t - self.latency > self.replayed.get("wheels", -math.inf):
-                m.push("wheels", w.t - self.latency, w, now)
-            self.seen["wheels"] = now
-        elif kind == "pose":
-            p = decode(payload, PoseFix)
-            m.push("pose", p.t, p, now)
         else:
-            s = decode(payload, ImuSample)
-            if s.t > self.replayed.get(kind, -math.inf):  # not one the history gave already
-                m.push(kind, s.t, s, now)
+            self._sample(kind, payload, now)
+
+    def _sample(self, kind: str, payload: bytes, now: float) -> None:
+        """A wheel reading, IMU sample or pose fix into the merger, keyed by its stamp
+        (the wheels' less their latency)."""
+        msg: WheelOdometry | PoseFix | ImuSample
+        if kind == "wheels":
+            msg = decode(payload, WheelOdometry)
+            key = msg.t - self.latency
+        else:
+            msg = decode(payload, PoseFix if kind == "pose" else ImuSample)
+            key = msg.t
+        if kind != "pose":
             self.seen[kind] = now
+        if not math.isfinite(key):
+            self._apply(kind, msg, now)  # the stage refuses and counts it: it has no place
+        elif kind == "pose" or self._fresh(kind, key):
+            self.merger.push(kind, key, msg, now)
+
+    def _fresh(self, kind: str, key: float) -> bool:
+        """False for a live sample the history replay gave already (counted)."""
+        if key > self.replayed.get(kind, -math.inf):
+            return True
+        self.from_history += 1
+        return False
 
     def run(self, inbox: queue.SimpleQueue[tuple[str, bytes]], stop: StopFlag) -> None:
         merger = self.merger
@@ -256,18 +270,21 @@ class _Loop:
                 return
 
     def _release(self, now: float) -> None:
-        stage, pub = self.stage, self.pub
         for which, msg in self.merger.pop(now):
-            if which == "wheels":
-                out = stage.on_wheels(msg, self._imu_silent(now))  # type: ignore[union-attr, arg-type]
-                if out is not None:  # the IMU is silent: the wheels carry the estimate
-                    pub.put(encode(out))
-            elif which == "pose":
-                stage.on_pose(msg)  # type: ignore[union-attr, arg-type]
-            else:
-                out = stage.on_imu(msg)  # type: ignore[union-attr, arg-type]
-                if out is not None:
-                    pub.put(encode(out))
+            self._apply(which, msg, now)
+
+    def _apply(self, which: str, msg: object, now: float) -> None:
+        """One released item through the stage; what it estimates goes out."""
+        stage = self.stage
+        if which == "wheels":
+            out = stage.on_wheels(msg, self._imu_silent(now))  # type: ignore[union-attr, arg-type]
+        elif which == "pose":
+            stage.on_pose(msg)  # type: ignore[union-attr, arg-type]
+            return
+        else:
+            out = stage.on_imu(msg)  # type: ignore[union-attr, arg-type]
+        if out is not None:  # wheels: only while the IMU is silent (they carry the estimate)
+            self.pub.put(encode(out))
 
     def _imu_silent(self, now: float) -> bool | None:
         """Live: whether the first IMU has been silent (arrivals, wall clock) for longer
@@ -310,7 +327,7 @@ class _Loop:
                 st.counts.as_dict()
                 | {f"engine_{k}": v for k, v in st.engine.counts.items()}
                 | {"rejected_decode": self.rejected_decode, "released_late": m.released_late}
-                | {"reordered": m.reordered}
+                | {"reordered": m.reordered, "from_history": self.from_history}
             )
             status, err = ("done" if done else "ok"), st.counts.last_error
             silent = self._silent(time.monotonic())
