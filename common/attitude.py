@@ -102,6 +102,16 @@ class TiltFilter:
         self._beta_x = 0.0
         self._u_level: Vec3 | None = None  # level(u), cached until u changes
 
+    def restore(self, u: Vec3, beta: Vec3, P: np.ndarray) -> None:
+        """Take up a saved state (``u``, ``beta``, their 6x6 ``P``): a restarted fusion."""
+        n = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+        self.u = (u[0] / n, u[1] / n, u[2] / n)
+        self.beta = np.array(beta, dtype=float)
+        self.P = np.array(P, dtype=float).reshape(6, 6)
+        self._level = _levelling(self.beta)
+        self._beta_x = float(self.beta[0])
+        self._u_level = None
+
     def start(self, f: Vec3) -> Vec3:
         """First sample: the up direction is the specific force's."""
         n = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])

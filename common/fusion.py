@@ -71,6 +71,11 @@ class FusionConfig:
     max_pose_lag_s: float = 1.0  # older absolute poses are stale and dropped
 
 
+def _finite(values: list[float] | tuple[float, ...], n: int) -> bool:
+    """``n`` values, all finite (a checkpoint's, before they go into the filter)."""
+    return len(values) == n and all(math.isfinite(v) for v in values)
+
+
 class FusionEngine:
     """Stateful fusion of one IMU stream and the wheel odometry."""
 
@@ -149,6 +154,11 @@ class FusionEngine:
         self._prev = (w, f)
         return self._output(t, gap)
 
+    @property
+    def t_imu(self) -> float:
+        """The last IMU sample's stamp (s; -inf before the first)."""
+        return self._t_imu
+
     def checkpoint(self) -> FusionCheckpoint | None:
         """What a restarted engine needs to go on from here (see :meth:`resume`): the
         estimate now and the wheel odometry it has taken in, consistent with each other.
@@ -157,8 +167,20 @@ class FusionEngine:
             return None
         now = self._output(self.t, False)
         travel = self._travel_prev if self._yaw_wheels is not None else None
+        tilt, last = self.tilt, self._prev
         return FusionCheckpoint(
-            t=self.t, fused=now, wheel_travel_m=travel, wheel_yaw=self._yaw_wheels
+            t=self.t,
+            fused=now,
+            wheel_travel_m=travel,
+            wheel_yaw=self._yaw_wheels,
+            filter_states=[s.name for s in S],
+            filter_x=self.ekf.x[:, 0].tolist(),
+            filter_cov=self.ekf.P.ravel().tolist(),
+            tilt_up=tilt.u,
+            tilt_offset=tuple(tilt.beta.tolist()),  # type: ignore[arg-type]
+            tilt_cov=tilt.P.ravel().tolist(),
+            last_gyro_rad_s=last[0] if last else None,
+            last_acc_m_s2=last[1] if last else None,
         )
 
     def resume(self, cp: FusionCheckpoint) -> None:
@@ -179,6 +201,25 @@ class FusionEngine:
         if cp.wheel_travel_m is not None and cp.wheel_yaw is not None:
             self._travel_prev = cp.wheel_travel_m
             self._yaw_wheels = cp.wheel_yaw
+        self._resume_filter(cp)
+
+    def _resume_filter(self, cp: FusionCheckpoint) -> None:
+        """The whole filter, tilt and last IMU sample, when the checkpoint has them (and
+        they are sound): the first sample after it is then integrated from ``cp.t`` as
+        if no restart had happened (or, after a long one, is a gap the wheels bridge)."""
+        n = len(S)
+        same = cp.filter_states == [s.name for s in S]
+        if same and _finite(cp.filter_x, n) and _finite(cp.filter_cov, n * n):
+            self.ekf.x[:, 0] = cp.filter_x
+            self.ekf.x[S.D, 0] = 0.0  # an odometer: only its changes count, as _odo's
+            self.ekf.P[:, :] = np.reshape(cp.filter_cov, (n, n))
+        g, f, u, beta = cp.last_gyro_rad_s, cp.last_acc_m_s2, cp.tilt_up, cp.tilt_offset
+        sound = g and f and u and beta and _finite([*g, *f, *u, *beta], 12)
+        if sound and _finite(cp.tilt_cov, 36) and math.hypot(*u) > 0.5:  # type: ignore[misc]
+            self.tilt.restore(u, beta, np.reshape(cp.tilt_cov, (6, 6)))  # type: ignore[arg-type]
+            self._start(cp.t)
+            self.t = self._t_imu = cp.t
+            self._prev = (g, f)  # type: ignore[assignment]
 
     def _start(self, t: float) -> None:
         """First sample: choose the bias prior by whether the calibration is from this stream."""

@@ -182,11 +182,29 @@ class FusionCheckpoint(Message, kw_only=True):
     wheel odometry's odometer and heading at that moment (m, rad; None before any
     wheel reading), so that the first wheel reading after the restart tells how far
     the chair went while no fusion ran.
+
+    The filter itself, so a restart goes on as if none had happened (a restart from
+    ``fused`` alone, with the gyro scale, the accelerometer bias and the tilt learnt
+    anew, ended 1-2.5 cm off on a 60 s drive): ``filter_states`` names the entries
+    of ``filter_x`` (SI units of each state: m, rad, m/s, rad/s, m/s^2, scale 1) and
+    of the row-major covariance ``filter_cov``; ``tilt_up`` the up direction in base
+    axes, ``tilt_offset`` the accelerometer's tilt offset (rad), ``tilt_cov`` their
+    6x6 covariance; ``last_gyro_rad_s`` / ``last_acc_m_s2`` the last IMU sample (base
+    frame), from which the first one after the restart is integrated. Empty or None
+    in checkpoints of older versions: the restart then takes ``fused`` alone.
     """
 
     fused: FusedOdometry
     wheel_travel_m: float | None = None
     wheel_yaw: float | None = None
+    filter_states: list[str] = []
+    filter_x: list[float] = []
+    filter_cov: list[float] = []
+    tilt_up: tuple[float, float, float] | None = None
+    tilt_offset: tuple[float, float, float] | None = None
+    tilt_cov: list[float] = []
+    last_gyro_rad_s: tuple[float, float, float] | None = None
+    last_acc_m_s2: tuple[float, float, float] | None = None
 
 
 class StartSignal(Message, kw_only=True):

@@ -189,7 +189,10 @@ CASES: list[tuple[Message, set[str]]] = [
             wheel_travel_m=11.5,
             wheel_yaw=0.31,
         ),
-        names_of("t schema fused wheel_travel_m wheel_yaw"),
+        names_of(
+            "t schema fused wheel_travel_m wheel_yaw filter_states filter_x filter_cov "
+            "tilt_up tilt_offset tilt_cov last_gyro_rad_s last_acc_m_s2"
+        ),
     ),
 ]
 IDS = [f"{type(m).__name__}-{i}" for i, (m, _) in enumerate(CASES)]
