@@ -176,7 +176,7 @@ def replay_run(
     cal = calibration or calibrate_run(run, wheels)
     cals = [cal, *(calibrate_run(run, wheels, i) for i in ids[1:])]
     imu_stages = [ImuStage(c) for c in cals]
-    fusion = FusionStage(cal, cfg, cals[1:])
+    fusion = FusionStage(cal, cfg, cals[1:], keep_s=0.0)  # merged in order here: no re-runs
     imu_dr = ImuDeadReckoner()
     imu_rows = _imu_rows_in_time_order(run)
     fused_rows: list[tuple[float, ...]] = []
@@ -236,7 +236,8 @@ def replay_run(
             "encoder": encoder.counts.as_dict(),
             **imu_counts,
             "fusion": fusion.counts.as_dict()
-            | {f"engine_{k}": v for k, v in fusion.engine.counts.items()},
+            | {f"engine_{k}": v for k, v in fusion.engine.counts.items()}
+            | fusion.late_counts(),
             "dropped_rows": {k: sum(v.values()) for k, v in run.dropped().items()},
         },
         wheel_model=fusion.engine.wheel_model_summary(),

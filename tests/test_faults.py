@@ -233,17 +233,16 @@ def test_router_restart_and_sensor_dropouts(tmp_path: Path) -> None:
 def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
     """The issue's fault drill on a simulated run replayed in real time (60 s): the
     router killed and restarted (1 s down), the fusion killed -9 and restarted with its
-    checkpoint, the encoder frozen for 5 s (SIGSTOP: its readings then arrive too late
-    to use). Against the offline replay of the same run: the pose just after each outage
-    and at the end.
+    checkpoint, the encoder frozen for 5 s (SIGSTOP; the router drops its link after
+    the 1 s lease, so part of its backlog may be lost on the way). Against the offline
+    replay of the same run: the pose at and after each recovery, and at the end.
 
-    Measured (2 runs): 0.0-0.1 cm 0.5 s after the router's and the fusion's outages (the
-    restarted fusion replays the sources' history since its checkpoint), 2.7-3.4 cm just
-    before the wheels freeze, 9.2-11.9 cm at the end, where the issue asks 5: the 5 s
-    without wheels adds several centimetres (their readings come back complete but too
-    late to use), and where the faults fall on the route moves with the processes'
-    start-up. The final bound is a guard against regressions (a lost bridge costs
-    metres), not the issue's 5 cm.
+    Measured (3 runs): router outage 1.34-1.38 s, fusion outage 0.95-1.07 s, both
+    0.0-0.2 cm off 0.5 s after; 0.1-0.2 cm just before the freeze; final pose 0.1-0.3
+    cm from the fault-free replay (the issue asks 5). What makes it so: the samples
+    lost in the router's outage come from the sources' histories (a stream whose
+    stamps skip is filled), the late wheel backlog is taken in by one re-run from a
+    filter copy, and the checkpoint holds the whole filter. Before those: 9-15 cm.
     """
     from chairodom.dataset import load_run
     from chairodom.replay import replay_run
@@ -254,6 +253,7 @@ def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
     offline = replay_run(load_run(run)).fused
     port, state = free_port(), tmp_path / "state.json"
     arrivals: list[tuple[float, FusedOdometry]] = []
+    health: list[StageHealth] = []
     fusion_cmd = ("fusion", "--connect", endpoint(port), "--state", str(state))
     router = chairodom("router", "--listen", endpoint(port))
     fusion = chairodom(*fusion_cmd)
@@ -265,6 +265,8 @@ def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
         with open_session(bus(port)) as s:
             s.declare_subscriber(KEYS.odom_fused(), lambda x: arrivals.append(
                 (time.time() - start, decode(x.payload.to_bytes(), FusedOdometry))))  # fmt: skip
+            s.declare_subscriber(KEYS.health("fusion"), lambda x: health.append(
+                decode(x.payload.to_bytes(), StageHealth)))  # fmt: skip
 
             def at(t: float) -> None:
                 time.sleep(max(0.0, start + t - time.time()))
@@ -274,10 +276,12 @@ def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
             router.wait(10)
             at(16.0)
             router = chairodom("router", "--listen", endpoint(port))
+            restarted = {"router": time.time() - start}
             at(28.0)
             fusion.send_signal(signal.SIGKILL)
             fusion.wait(10)
             fusion = chairodom(*fusion_cmd)  # what up and compose do
+            restarted["fusion"] = time.time() - start
             at(40.0)
             encoder.send_signal(signal.SIGSTOP)
             at(45.0)
@@ -296,24 +300,34 @@ def test_faults_during_a_replay_at_speed_1(tmp_path: Path) -> None:
         i = min(range(len(offline)), key=lambda k: abs(offline[k, 0] - f.t))
         return float(np.hypot(f.x - offline[i, 1], f.y - offline[i, 2]))
 
-    def outage(t0: float) -> tuple[float, float]:
-        """Seconds without fused poses after t0 (s on the drill's clock), and the pose
-        error 0.5 s after they came back."""
+    def at(t: float) -> FusedOdometry:
+        return next(f for a, f in arrivals if a > t)
+
+    def outage(t0: float) -> tuple[float, float, float]:
+        """Seconds without fused poses around the restart at t0 (s on the drill's clock;
+        nothing arrives between the kill and it, while poses in flight at the kill may
+        arrive after the kill's own instant), the error of the first pose after and of
+        the one 0.5 s later."""
         before = max(a for a, _ in arrivals if a < t0)
         back = min(a for a, _ in arrivals if a > t0)
-        later = next(f for a, f in arrivals if a > back + 0.5)
-        return back - before, err(later)
+        return back - before, err(at(back - 1e-9)), err(at(back + 0.5))
 
-    rows = {name: outage(t) for name, t in (("router", 15.0), ("fusion", 28.0))}
+    rows = {name: outage(t) for name, t in restarted.items()}
     final = err(live[-1])
-    pre_freeze = err(next(f for a, f in arrivals if a > 39.5))
-    lost = len(offline) - len(live)
+    pre_freeze, frozen, thawed = (err(at(t)) for t in (39.5, 44.9, 46.0))
+    stamps = {round(f.t, 6) for f in live}
+    lost = len({round(t, 6) for t in offline[:, 0]} - stamps)
     print(
-        "\n" + "; ".join(f"{n} outage {o:.2f} s, error 0.5 s after {e * 100:.1f} cm"
-                         for n, (o, e) in rows.items())
-        + f"; {pre_freeze * 100:.1f} cm before the wheels froze for 5 s; {lost} of "
-        f"{len(offline)} fused poses missing; final pose {final * 100:.1f} cm from the "
-        "fault-free replay"
+        "\n" + "\n".join(f"{n}: outage {o:.2f} s, error at recovery {j * 100:.1f} cm, "
+                         f"0.5 s after {e * 100:.1f} cm" for n, (o, j, e) in rows.items())
+        + f"\nwheels frozen 5 s: error {pre_freeze * 100:.1f} cm before, "
+        f"{frozen * 100:.1f} cm at the end of it (IMU alone), {thawed * 100:.1f} cm 1 s after"
+        f"\n{lost} of {len(offline)} fused stamps never published, "
+        f"{len(live) - len(stamps)} published twice (the restarted fusion's replay); "
+        f"final pose {final * 100:.1f} cm from the fault-free replay"
     )  # fmt: skip
-    assert all(e < 0.02 for _, e in rows.values()), rows
-    assert final < 0.25
+    print("the fusion's last counts:", health[-1].counts if health else None)
+    assert all(e < 0.02 for _, _, e in rows.values()), rows
+    assert thawed < 0.02 and final < 0.05  # the issue's bound
+    c = health[-1].counts
+    assert c["filled"] > 0 and c["rewinds"] >= 1 and c["late_taken"] > 0, c

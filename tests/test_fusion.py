@@ -177,3 +177,12 @@ def test_a_stray_future_stamp_is_refused_and_a_real_clock_jump_followed() -> Non
     assert outs[:19] == [None] * 19 and all(o is not None for o in outs[19:])
     assert outs[19].degraded  # the jump itself is a gap: not integrated, flagged
     assert st.counts.as_dict()["rejected_time_jump"] == 20
+
+
+def test_a_single_imu_stage_takes_any_imu_id() -> None:
+    """One IMU: a sample under another id advances the filter, without an output of its
+    own (the output follows the calibrated IMU); the hypothesis fuzz found it crashing."""
+    st = FusionStage(_cal())
+    for k in range(5):
+        assert st.on_imu(msgspec.structs.replace(_imu(1.0 + 0.01 * k), imu="x")) is None
+    assert st.engine.counts["imu"] == 5 and st.on_imu(_imu(1.1)) is not None

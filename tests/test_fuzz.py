@@ -172,10 +172,11 @@ def test_malformed_payloads_are_counted_and_never_fatal(service: str, tmp_path) 
                     pubs[key].put(p)
             sent[0] += n
             try:
-                wait_for(lambda: accounted() - base == n, 15, f"{n} payloads accounted")
+                wait_for(lambda: proc.poll() is not None or accounted() - base == n, 15,
+                         f"{n} payloads accounted")  # fmt: skip
             except AssertionError as e:
                 raise AssertionError(f"{e}: from {base}, now {health[-1].counts}") from None
-            assert proc.poll() is None, f"{service} died"
+            assert proc.poll() is None, f"{service} died: {proc.stderr.read()[-3000:]}"  # type: ignore[union-attr]
 
         throw()
         time.sleep(0.2)

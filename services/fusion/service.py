@@ -40,6 +40,7 @@ from chairodom.common.messages import (
     decode,
     encode,
 )
+from chairodom.common.validate import StampGuard
 from chairodom.dataset import write_bytes_atomic
 from chairodom.services.fusion.stage import FusionStage
 
@@ -59,6 +60,8 @@ class FusionServiceOptions:
     imus: tuple[str, ...] = ("0",)  # the first sets the output rate
     calibrations: tuple[Path, ...] = ()
     max_wait_s: float | None = 0.002
+    # A stream whose stamps skip more than this lost samples: fetched from its history.
+    fill_gap_s: float = 0.25
     exit_when_done: bool = False
     # The last published estimate, written each second; a restarted fusion resumes from it
     # instead of jumping back to the origin.
@@ -156,6 +159,9 @@ class _Loop:
         self.seen: dict[str, float] = {}  # stream -> when its last message arrived (monotonic)
         self.replayed: dict[str, float] = {}  # stream -> last stamp taken from its history
         self.from_history = 0  # live samples dropped as already replayed from a history
+        self.late_since: float | None = None  # since when late inputs wait (monotonic s)
+        self.stamps: dict[str, StampGuard] = {}  # stream -> its stamps so far
+        self.filled = 0  # samples lost on the way, taken from the sources' histories
         for c in cals:
             self._calibration(c)
 
@@ -191,8 +197,7 @@ class _Loop:
         if self.fetch is None:
             return
         now = time.monotonic()
-        streams = {f"imu:{i}": f"imu/{i}" for i in self.o.imus} | {"wheels": "odom/wheels"}
-        for kind, stream in streams.items():
+        for kind, stream in self._streams().items():
             payloads = self.fetch(stream, since)
             for p in payloads:
                 try:
@@ -220,9 +225,9 @@ class _Loop:
         else:
             self._sample(kind, payload, now)
 
-    def _sample(self, kind: str, payload: bytes, now: float) -> None:
+    def _sample(self, kind: str, payload: bytes, now: float, fill: bool = True) -> None:
         """A wheel reading, IMU sample or pose fix into the merger, keyed by its stamp
-        (the wheels' less their latency)."""
+        (the wheels' less their latency); ``fill``: first what its stream lost before it."""
         msg: WheelOdometry | PoseFix | ImuSample
         if kind == "wheels":
             msg = decode(payload, WheelOdometry)
@@ -230,12 +235,46 @@ class _Loop:
         else:
             msg = decode(payload, PoseFix if kind == "pose" else ImuSample)
             key = msg.t
-        if kind != "pose":
-            self.seen[kind] = now
         if not math.isfinite(key):
             self._apply(kind, msg, now)  # the stage refuses and counts it: it has no place
-        elif kind == "pose" or self._fresh(kind, key):
+            return
+        if kind != "pose":
+            self.seen[kind] = now
+            if fill:
+                self._fill(kind, msg.t, now)
+        if kind == "pose" or self._fresh(kind, key):
             self.merger.push(kind, key, msg, now)
+
+    def _fill(self, kind: str, t: float, now: float) -> None:
+        """A stream whose stamps skip ahead lost samples on the way (a router restart, a
+        stalled source whose link the router dropped): those its source still holds, from
+        its history, go in before this one. Late by then, the stage takes them in by a
+        re-run (see :class:`~chairodom.common.lagged.LateInputs`)."""
+        guard = self.stamps.setdefault(kind, StampGuard())  # a stray stamp is no reference
+        last = guard.last
+        if last is not None and self.fetch is not None and t - last > self.o.fill_gap_s:
+            self._fetch_gap(kind, last, t, now, guard)
+        guard.check(t)
+
+    def _fetch_gap(self, kind: str, last: float, t: float, now: float, guard: StampGuard) -> None:
+        kind_of = WheelOdometry if kind == "wheels" else ImuSample
+        got = 0
+        for p in self.fetch(self._streams()[kind], last):  # type: ignore[misc]
+            try:
+                stamp = decode(p, kind_of).t
+                if last < stamp < t:
+                    self._sample(kind, p, now, fill=False)
+                    guard.check(stamp)
+                    got += 1
+            except DecodeError:
+                self.rejected_decode += 1
+        self.filled += got
+        if got:
+            log.info("%s: %d samples lost in %.2f s, filled from the history", kind, got, t - last)
+
+    def _streams(self) -> dict[str, str]:
+        """Merged stream -> its source's history stream."""
+        return {f"imu:{i}": f"imu/{i}" for i in self.o.imus} | {"wheels": "odom/wheels"}
 
     def _fresh(self, kind: str, key: float) -> bool:
         """False for a live sample the history replay gave already (counted)."""
@@ -266,12 +305,26 @@ class _Loop:
                     log.warning("rejected payload (%d so far): %s", self.rejected_decode, err)
             if self.stage is not None:
                 self._release(now)
+                self._settle(now, inbox.empty())
             if self._report():
                 return
 
     def _release(self, now: float) -> None:
         for which, msg in self.merger.pop(now):
             self._apply(which, msg, now)
+
+    def _settle(self, now: float, idle: bool) -> None:
+        """Late inputs into the estimate (one re-run from a copy before them): when the
+        inbox is empty, so a backlog arriving as a burst costs one re-run, or after
+        0.2 s of waiting."""
+        if not self.stage.waiting:  # type: ignore[union-attr]
+            self.late_since = None
+            return
+        if self.late_since is None:
+            self.late_since = now
+        if idle or now - self.late_since > 0.2:
+            self.stage.settle()  # type: ignore[union-attr]
+            self.late_since = None
 
     def _apply(self, which: str, msg: object, now: float) -> None:
         """One released item through the stage; what it estimates goes out."""
@@ -328,6 +381,8 @@ class _Loop:
                 | {f"engine_{k}": v for k, v in st.engine.counts.items()}
                 | {"rejected_decode": self.rejected_decode, "released_late": m.released_late}
                 | {"reordered": m.reordered, "from_history": self.from_history}
+                | {"filled": self.filled}
+                | st.late_counts()
             )
             status, err = ("done" if done else "ok"), st.counts.last_error
             silent = self._silent(time.monotonic())

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from chairodom.common.fusion import FusionConfig, FusionEngine
 from chairodom.common.imu_array import ImuArray
+from chairodom.common.lagged import DUPLICATE, HELD, LateInputs
 from chairodom.common.messages import (
     FusedOdometry,
     ImuCalibration,
@@ -23,6 +25,21 @@ def _gyro_noise(cal: ImuCalibration) -> float:
     return cal.quality.gyro_noise_rad_s if cal.quality else 0.003
 
 
+# What the engine is fed, by kind, ranked at equal stamps as the replay orders them:
+# the IMUs (by their index), wheels, pose. The wheels' item carries the caller's imu_silent.
+_IMU, _WHEELS, _POSE = 0, 1000, 1001
+_Item = tuple[int, object, bool | None]
+
+
+def _apply(engine: FusionEngine, item: _Item, again: bool) -> FusedOdometry | bool | None:
+    kind, msg, silent = item
+    if kind == _IMU:
+        return engine.on_imu(msg)  # type: ignore[arg-type]
+    if kind == _WHEELS:  # again: whether the IMU was silent, its stamps now say
+        return engine.on_wheels(msg, None if again else silent)  # type: ignore[arg-type]
+    return engine.on_pose(msg)  # type: ignore[arg-type]
+
+
 class FusionStage:
     """Calibrated IMU and wheel odometry in (time order); one fused odometry per sample
     of the first IMU.
@@ -30,6 +47,11 @@ class FusionStage:
     With more calibrations than the first, their IMUs join it in an
     :class:`~chairodom.common.imu_array.ImuArray`: every sample of any of them
     advances the filter; the output keeps the first IMU's rate.
+
+    A wheel reading or pose fix stamped before what the engine has already fused (a
+    stalled encoder's backlog) is taken in exactly by a re-run (see
+    :mod:`~chairodom.common.lagged`) at the next :meth:`settle`, up to ``keep_s`` late
+    (0: off, for inputs known to come in order).
     """
 
     def __init__(
@@ -37,15 +59,24 @@ class FusionStage:
         calibration: ImuCalibration,
         cfg: FusionConfig | None = None,
         more: Sequence[ImuCalibration] = (),
+        keep_s: float = 10.0,
     ) -> None:
-        self.engine = FusionEngine(calibration, cfg)
+        self.lag: LateInputs[FusionEngine, _Item, FusedOdometry | bool | None] = LateInputs(
+            FusionEngine(calibration, cfg), _apply, keep_s=keep_s
+        )
         self.primary = calibration.imu
         cals = [calibration, *more]
         if len({c.imu for c in cals}) != len(cals):
             raise ValueError("two calibrations for one IMU id")
         self.array = ImuArray({c.imu: _gyro_noise(c) for c in cals})
+        self.ranks = {c.imu: k for k, c in enumerate(cals)}  # the first IMU first at ties
         self.counts = StageCounts("fusion")
         self.stamps = {c.imu: StampGuard() for c in cals} | {"wheels": StampGuard()}
+
+    @property
+    def engine(self) -> FusionEngine:
+        """The engine now (a re-run for late inputs replaces it with its own copy)."""
+        return self.lag.state
 
     def on_imu(self, s: ImuSample) -> FusedOdometry | None:
         self.counts.received()
@@ -59,7 +90,18 @@ class FusionStage:
         if v is None:
             self.counts.reject("unknown_imu", f"imu {s.imu!r} t={s.t}")
             return None
-        out = self.engine.on_imu(v)
+        # Newer than the engine's last IMU sample, however far behind a wheel reading it
+        # is, the engine takes it now (the wheels' lead model) and its output goes out; a
+        # re-run would be more exact but would have no output for it. Older (after a
+        # wheels-only stretch): it waits for a re-run.
+        lag = math.inf if v.t > self.engine.t_imu else 0.0
+        rank = _IMU + self.ranks.get(s.imu, 0)  # an array of one takes any id
+        out = self.lag.feed(v.t, rank, (_IMU, v, None), tolerance_s=lag)
+        if out is HELD:
+            return None  # after a wheels-only stretch, or a history fill: it waits
+        if out is DUPLICATE:
+            self.counts.reject("duplicate", f"imu {s.imu} t={s.t}")
+            return None
         if out is None:
             self.counts.reject("stale", f"imu {s.imu} t={s.t}")
             return None
@@ -76,10 +118,15 @@ class FusionStage:
         if reason is not None:
             self.counts.reject(reason, f"wheels t={w.t}")
             return None
-        out = self.engine.on_wheels(w, imu_silent)
-        if out is not None:
-            self.counts.published()
-        return out
+        eng = self.engine
+        t, lag = w.t - eng.latency, eng.cfg.max_wheel_lag_s  # the engine's lead model's
+        out = self.lag.feed(t, _WHEELS, (_WHEELS, w, imu_silent), tolerance_s=lag)
+        if out is DUPLICATE:
+            self.counts.reject("duplicate", f"wheels t={w.t}")
+        if out is None or out is HELD or out is DUPLICATE:
+            return None
+        self.counts.published()
+        return out  # type: ignore[return-value]
 
     def on_pose(self, p: PoseFix) -> None:
         self.counts.received()
@@ -87,5 +134,23 @@ class FusionStage:
         if reason is not None:
             self.counts.reject(reason, f"pose t={p.t}")
             return
-        if not self.engine.on_pose(p):
+        lag = self.engine.cfg.max_pose_lag_s
+        out = self.lag.feed(p.t, _POSE, (_POSE, p, None), tolerance_s=lag)  # HELD: it waits
+        if out is DUPLICATE:
+            self.counts.reject("duplicate", f"pose t={p.t}")
+        elif out is False:
             self.counts.reject("pose_unused", f"pose t={p.t}: stale or inconsistent")
+
+    def settle(self) -> bool:
+        """Take in the late inputs waiting (one re-run); True if the state changed."""
+        return self.lag.settle()
+
+    @property
+    def waiting(self) -> int:
+        """Late inputs waiting for :meth:`settle`."""
+        return self.lag.waiting
+
+    def late_counts(self) -> dict[str, int]:
+        """Re-runs for late inputs, the inputs they took in, and those too late for one."""
+        g = self.lag
+        return {"rewinds": g.rewinds, "late_taken": g.taken_late, "too_late": g.too_late}
