@@ -42,7 +42,13 @@ def _replay(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from chairodom.calibration_store import load_calibration
     from chairodom.dataset import load_run
-    from chairodom.evaluate import evaluate_replay, format_table, plot_trajectories
+    from chairodom.evaluate import (
+        ESTIMATORS,
+        evaluate_replay,
+        format_table,
+        plot_trajectories,
+        write_tum,
+    )
     from chairodom.replay import replay_run, write_outputs
 
     run = load_run(args.dataset)
@@ -54,6 +60,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         (Path(args.out) / "evaluation.json").write_text(json.dumps(ev.as_dict(), indent=2) + "\n")
     if args.plot:
         plot_trajectories(run, result, ev, args.plot)
+    if args.tum:
+        estimates = {name: getattr(result, attr) for name, attr in ESTIMATORS}
+        write_tum(run.truth.data, estimates, args.tum)  # type: ignore[union-attr]
     if args.json:
         print(json.dumps(ev.as_dict()))
     else:
@@ -338,6 +347,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("dataset", metavar="DATASET_DIR")
     sp.add_argument("--out", metavar="DIR", help="also write the replay outputs here")
     sp.add_argument("--plot", metavar="FILE.png", help="draw the trajectories")
+    sp.add_argument("--tum", metavar="DIR", help="write TUM trajectory files for evo here")
     sp.add_argument("--json", action="store_true", help="print one JSON object instead")
     sp.add_argument("--calibration", metavar="FILE", help="stored IMU calibration (JSON)")
 

@@ -2,7 +2,9 @@
 
 Prints the seed study's comparison (its Tables 4.5 and 4.6: end positions,
 end errors and the fused error reduction) extended with APE RMSE, path
-length and drift; ``plot_trajectories`` draws its Figure 4.1.
+length, drift and RPE per metre; ``plot_trajectories`` draws its Figure 4.1;
+``write_tum`` exports the trajectories for evo (``evo_ape``/``evo_rpe`` on them
+give the same numbers).
 """
 
 from __future__ import annotations
@@ -17,7 +19,13 @@ from numpy.typing import NDArray
 
 from chairodom.common.errors import DatasetError
 from chairodom.dataset import Run
-from chairodom.metrics import TrajectoryErrors, align_first_pose, path_length, trajectory_errors
+from chairodom.metrics import (
+    TrajectoryErrors,
+    align_first_pose,
+    at_truth_stamps,
+    path_length,
+    trajectory_errors,
+)
 from chairodom.replay import ReplayResult
 
 Array = NDArray[np.float64]
@@ -29,6 +37,7 @@ __all__ = [
     "evaluate_replay",
     "format_table",
     "plot_trajectories",
+    "write_tum",
 ]
 
 ESTIMATORS = (("encoder", "wheel"), ("imu", "imu"), ("fused", "fused"))
@@ -85,16 +94,44 @@ def format_table(ev: Evaluation) -> str:
     head = (
         f"run {ev.run}: {ev.duration_s:.1f} s, ground-truth path {ev.truth_path_m:.2f} m\n"
         f"{'':10}{'end x (m)':>11}{'end y (m)':>11}{'end err (m)':>13}"
-        f"{'APE RMSE (m)':>14}{'path (m)':>10}{'drift (%)':>11}"
+        f"{'APE RMSE (m)':>14}{'path (m)':>10}{'drift (%)':>11}{'RPE/m (m)':>11}"
     )
     rows = [f"{'truth':10}{ev.truth_end[0]:11.3f}{ev.truth_end[1]:11.3f}"]
     for name, e in ev.errors.items():
         rows.append(
             f"{name:10}{e.end_x_m:11.3f}{e.end_y_m:11.3f}{e.end_error_m:13.3f}"
-            f"{e.ape_rmse_m:14.3f}{e.path_length_m:10.2f}{e.drift_pct:11.2f}"
+            f"{e.ape_rmse_m:14.3f}{e.path_length_m:10.2f}{e.drift_pct:11.2f}{e.rpe_1m_m:11.4f}"
         )
     tail = f"fused end error {ev.reduction_pct:.1f} % below encoder-only (seed study: 76.5 %)"
     return "\n".join([head, *rows, tail])
+
+
+def _tum(path: Path, rows: Array) -> None:
+    """TUM trajectory lines: ``t x y z qx qy qz qw`` (z 0, the yaw as a quaternion)."""
+    half = rows[:, 3] / 2.0
+    zero = np.zeros(len(rows))
+    table = np.column_stack([rows[:, :3], zero, zero, zero, np.sin(half), np.cos(half)])
+    np.savetxt(path, table, fmt=["%.9f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
+
+
+def write_tum(truth: Array, estimates: dict[str, Array], out_dir: str | Path) -> list[Path]:
+    """``groundtruth.tum`` and ``<estimator>.tum`` in ``out_dir``, in the truth's frame.
+
+    Each estimate is first-pose aligned (the evaluation's convention) and interpolated
+    at the ground-truth stamps inside its span, so evo associates its poses one to one
+    and ``evo_ape tum groundtruth.tum fused.tum`` (no alignment) and ``evo_rpe ...
+    --delta 1 --delta_unit m --pairs_from_reference`` reproduce the table's APE RMSE
+    and RPE per metre.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / "groundtruth.tum"]
+    _tum(written[0], truth[:, :4])
+    for name, est in estimates.items():
+        _, at = at_truth_stamps(est, truth)
+        written.append(out / f"{name}.tum")
+        _tum(written[-1], at)
+    return written
 
 
 def plot_trajectories(run: Run, result: ReplayResult, ev: Evaluation, path: str | Path) -> None:
