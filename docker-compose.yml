@@ -90,7 +90,7 @@ services:
     profiles: ["record"]
     volumes:
       - ${RECORDINGS:-./recordings}:/data
-    command: ["record", "/data/chair.rec", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}",
+    command: ["record", "/data/chair.mcap", "--connect", "${CHAIRODOM_CONNECT:-tcp/router:7447}",
               "--chair", "${CHAIR:-chair0}"]
 
   evaluate:

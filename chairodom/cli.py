@@ -26,12 +26,12 @@ __all__ = ["main"]
 
 def _replay(args: argparse.Namespace) -> int:
     from chairodom.calibration_store import load_calibration
-    from chairodom.dataset import load_run
+    from chairodom.export import open_run
     from chairodom.replay import replay_run, write_outputs
 
-    run = load_run(args.dataset)
-    cal = load_calibration(args.calibration) if args.calibration else None
-    result = replay_run(run, cal, progress=True)
+    with open_run(args.dataset) as run:
+        cal = load_calibration(args.calibration) if args.calibration else None
+        result = replay_run(run, cal, progress=True)
     write_outputs(result, args.out)
     dropped = result.counts["dropped_rows"]
     note = f", dropped rows {dropped}" if dropped else ""
@@ -41,7 +41,6 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from chairodom.calibration_store import load_calibration
-    from chairodom.dataset import load_run
     from chairodom.evaluate import (
         ESTIMATORS,
         evaluate_replay,
@@ -49,24 +48,23 @@ def _evaluate(args: argparse.Namespace) -> int:
         plot_trajectories,
         write_tum,
     )
+    from chairodom.export import open_run
     from chairodom.replay import replay_run, write_outputs
 
-    run = load_run(args.dataset)
-    cal = load_calibration(args.calibration) if args.calibration else None
-    result = replay_run(run, cal, progress=not args.json)
-    ev = evaluate_replay(run, result)
-    if args.out:
-        write_outputs(result, args.out)
-        (Path(args.out) / "evaluation.json").write_text(json.dumps(ev.as_dict(), indent=2) + "\n")
-    if args.plot:
-        plot_trajectories(run, result, ev, args.plot)
-    if args.tum:
-        estimates = {name: getattr(result, attr) for name, attr in ESTIMATORS}
-        write_tum(run.truth.data, estimates, args.tum)  # type: ignore[union-attr]
-    if args.json:
-        print(json.dumps(ev.as_dict()))
-    else:
-        print(format_table(ev))
+    with open_run(args.dataset) as run:
+        cal = load_calibration(args.calibration) if args.calibration else None
+        result = replay_run(run, cal, progress=not args.json)
+        ev = evaluate_replay(run, result)
+        if args.out:
+            write_outputs(result, args.out)
+            evaluation = json.dumps(ev.as_dict(), indent=2) + "\n"
+            (Path(args.out) / "evaluation.json").write_text(evaluation)
+        if args.plot:
+            plot_trajectories(run, result, ev, args.plot)
+        if args.tum:
+            estimates = {name: getattr(result, attr) for name, attr in ESTIMATORS}
+            write_tum(run.truth.data, estimates, args.tum)  # type: ignore[union-attr]
+    print(json.dumps(ev.as_dict()) if args.json else format_table(ev))
     return 0
 
 
@@ -306,6 +304,24 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rosbag(args: argparse.Namespace) -> int:
+    from chairodom.bus import Keys
+    from chairodom.ros2bag import export_ros2_bag
+
+    counts = export_ros2_bag(args.recording, args.out, Keys(args.chair), args.imu)
+    print(f"{args.out}: " + ", ".join(f"{n} on {topic}" for topic, n in counts.items()))
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from chairodom.bus import Keys
+    from chairodom.export import import_run
+
+    out = import_run(args.dataset, args.out, Keys(args.chair))
+    print(f"imported {args.dataset} -> {out}")
+    return 0
+
+
 def _view(args: argparse.Namespace) -> int:
     from chairodom.view import run_view
 
@@ -339,12 +355,16 @@ def _parser() -> argparse.ArgumentParser:
         return sp
 
     sp = add("replay", _replay, "Replay a recorded run offline through the estimators.")
-    sp.add_argument("dataset", metavar="DATASET_DIR", help="run directory (dataset format)")
+    sp.add_argument(
+        "dataset", metavar="DATASET_DIR", help="run directory (dataset format) or its MCAP"
+    )
     sp.add_argument("--out", required=True, metavar="OUT_DIR", help="where to write odom CSVs")
     sp.add_argument("--calibration", metavar="FILE", help="stored IMU calibration (JSON)")
 
     sp = add("evaluate", _evaluate, "Replay a run and compare every estimator with ground truth.")
-    sp.add_argument("dataset", metavar="DATASET_DIR")
+    sp.add_argument(
+        "dataset", metavar="DATASET_DIR", help="run directory (dataset format) or its MCAP"
+    )
     sp.add_argument("--out", metavar="DIR", help="also write the replay outputs here")
     sp.add_argument("--plot", metavar="FILE.png", help="draw the trajectories")
     sp.add_argument("--tum", metavar="DIR", help="write TUM trajectory files for evo here")
@@ -533,7 +553,7 @@ def _parser() -> argparse.ArgumentParser:
         help="end with the evaluation table of the live run (needs --record)",
     )
 
-    sp = add("record", _record, "Record the chair's bus to a file that replays losslessly.")
+    sp = add("record", _record, "Record the chair's bus to an MCAP file (Foxglove opens it).")
     bus_args(sp)
     sp.add_argument("out", type=Path, metavar="OUT")
 
@@ -569,12 +589,23 @@ def _parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--address", default="0x68", help="mpu9250: I2C address (0x68 or 0x69)")
 
-    sp = add("export", _export, "Turn a bus recording into a dataset directory.")
+    sp = add("export", _export, "Turn a bus recording (MCAP) into a dataset directory.")
     sp.add_argument("recording", type=Path, metavar="REC")
     sp.add_argument("out", type=Path, metavar="OUT_DIR")
-    sp.add_argument("--meta", type=Path, required=True, help="the chair's meta.json")
+    sp.add_argument("--meta", type=Path, help="the chair's meta.json (default: the attached one)")
     sp.add_argument("--chair", default="chair0")
-    sp.add_argument("--imu", default="0")
+    sp.add_argument("--imu", default=None, help="only this IMU (default: every one recorded)")
+
+    sp = add("rosbag", _rosbag, "Turn a bus recording into a ROS 2 bag (MCAP, CDR).")
+    sp.add_argument("recording", type=Path, metavar="REC")
+    sp.add_argument("out", type=Path, metavar="OUT_DIR")
+    sp.add_argument("--chair", default="chair0")
+    sp.add_argument("--imu", default="0", help="the IMU whose samples go on /imu/data")
+
+    sp = add("import", _import, "Turn a dataset directory into an MCAP recording.")
+    sp.add_argument("dataset", type=Path, metavar="DATASET_DIR")
+    sp.add_argument("out", type=Path, metavar="OUT.mcap")
+    sp.add_argument("--chair", default="chair0")
 
     sp = add("view", _view, "Serve the live trajectory as a web page (what the laptop opens).")
     bus_args(sp)

@@ -16,11 +16,12 @@ import pytest
 import zenoh
 from accuracy import WARTHOG
 from live import bus, chairodom, endpoint, free_port, processes, shm_mapped, stop, wait_for
+from mcap.reader import make_reader
 
 from chairodom.bus import Keys, open_session
 from chairodom.common.messages import FusedOdometry, ImuCalibration, decode, encode
 from chairodom.dataset import load_run
-from chairodom.recording import read_recording
+from chairodom.recording import message_type, read_recording
 from chairodom.replay import calibrate_run, geometry_of, replay_run, wheel_odometry
 from chairodom.services.encoder.stage import EncoderStage
 from chairodom.sim import simulate
@@ -40,7 +41,7 @@ def _fused(rec: Path) -> np.ndarray:
 
 def _through_the_bus(run_dir: Path, tmp: Path, *extra: str) -> np.ndarray:
     port = free_port()
-    rec = tmp / "bus.rec"
+    rec = tmp / "bus.mcap"
     up = chairodom("up", "--source", f"replay:{run_dir}", "--speed", "0",
                    "--listen", endpoint(port), "--record", str(rec), *extra)  # fmt: skip
     try:
@@ -48,7 +49,23 @@ def _through_the_bus(run_dir: Path, tmp: Path, *extra: str) -> np.ndarray:
     finally:
         stop(up)
     assert up.returncode == 0, err
+    _read_back_with_the_mcap_reader(rec)
     return _fused(rec)
+
+
+def _read_back_with_the_mcap_reader(rec: Path) -> None:
+    """The recording through a reader this project did not write: every message on a
+    known key is JSON with its JSON Schema and equals what our reader gives back."""
+    ours = list(read_recording(rec))
+    with rec.open("rb") as f:
+        theirs = list(make_reader(f).iter_messages())
+    assert len(theirs) == len(ours)
+    for (schema, channel, m), (t, key, payload) in zip(theirs, ours, strict=True):
+        kind = message_type(key)
+        assert channel.topic == key and m.log_time == round(t * 1e9)
+        assert kind is not None and channel.message_encoding == "json", key
+        assert schema is not None and schema.encoding == "jsonschema"
+        assert msgspec.json.decode(m.data, type=kind) == decode(payload, kind)
 
 
 @pytest.mark.parametrize("source", ["sim", "sim-two-imus", "warthog"])
@@ -174,7 +191,7 @@ def test_a_slow_subscriber_cannot_stall_the_chair(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     simulate(run_dir, seed=4)
     port = free_port()
-    rec = tmp_path / "bus.rec"
+    rec = tmp_path / "bus.mcap"
     slow = subprocess.Popen(
         [sys.executable, "-c", SLOW_SUBSCRIBER, endpoint(port)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,

@@ -180,7 +180,7 @@ def test_up_runs_the_pipeline_in_secure_mode(tmp_path) -> None:
 
     files = init_secure(tmp_path / "s", tls_port=free_port(), plain_port=free_port())
     simulate(tmp_path / "run", seed=2)
-    rec = tmp_path / "bus.rec"
+    rec = tmp_path / "bus.mcap"
     up = chairodom("up", "--secure", str(files.directory), "--source", f"replay:{tmp_path / 'run'}",
                    "--speed", "0", "--record", str(rec))  # fmt: skip
     _, err = up.communicate(timeout=180)
