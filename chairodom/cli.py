@@ -322,6 +322,12 @@ def _import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _foxglove(args: argparse.Namespace) -> int:
+    from chairodom.foxglove_view import run_foxglove
+
+    return run_foxglove(_bus(args), host=args.host, port=args.port)
+
+
 def _view(args: argparse.Namespace) -> int:
     from chairodom.view import run_view
 
@@ -606,6 +612,11 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("dataset", type=Path, metavar="DATASET_DIR")
     sp.add_argument("out", type=Path, metavar="OUT.mcap")
     sp.add_argument("--chair", default="chair0")
+
+    sp = add("foxglove", _foxglove, "Serve the live bus to Foxglove (a WebSocket server).")
+    bus_args(sp)
+    sp.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: the Wi-Fi)")
+    sp.add_argument("--port", type=int, default=8765, help="WebSocket port (0: any free one)")
 
     sp = add("view", _view, "Serve the live trajectory as a web page (what the laptop opens).")
     bus_args(sp)

@@ -48,6 +48,7 @@ __all__ = [
     "LEGACY_MAGIC",
     "RecordingWriter",
     "message_type",
+    "object_schema",
     "read_attachments",
     "read_recording",
 ]
@@ -57,6 +58,18 @@ _MCAP_MAGIC = b"\x89MCAP"
 _LEN = struct.Struct("<I")
 _legacy = msgspec.msgpack.Decoder(tuple[float, str, bytes])
 _PROFILE = "chairodom"
+
+
+def object_schema(kind: type[msgspec.Struct]) -> dict[str, object]:
+    """The message's JSON Schema with the object at the top (msgspec puts a ``$ref``
+    there; Foxglove wants the object itself), nested messages under ``$defs``."""
+    schema = msgspec.json.schema(kind)
+    defs = schema.get("$defs", {})
+    top = dict(defs.get(kind.__name__, schema))
+    rest = {k: v for k, v in defs.items() if k != kind.__name__}
+    if rest:
+        top["$defs"] = rest
+    return top
 
 
 def message_type(key: str) -> type[msgspec.Struct] | None:
@@ -110,7 +123,7 @@ class RecordingWriter:
         else:
             sid = self._schemas.get(kind)
             if sid is None:
-                schema = json.dumps(msgspec.json.schema(kind)).encode()
+                schema = json.dumps(object_schema(kind)).encode()
                 sid = self._schemas[kind] = self._w.register_schema(
                     f"chairodom.{kind.__name__}", "jsonschema", schema
                 )
