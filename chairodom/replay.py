@@ -10,6 +10,7 @@ reckoning rides along on the calibrated samples for the comparison table.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -163,13 +164,22 @@ def _corrections(run: Run, wheels: list[WheelOdometry], latency_s: float) -> lis
     return events
 
 
+def _no_sink(stream: str, message: msgspec.Struct) -> None:
+    pass
+
+
 def replay_run(
     run: Run,
     calibration: ImuCalibration | None = None,
     cfg: FusionConfig | None = None,
     progress: bool = False,
+    sink: Callable[[str, msgspec.Struct], None] | None = None,
 ) -> ReplayResult:
-    """Run the encoder, IMU and fusion stages over a whole run (all its IMUs)."""
+    """Run the encoder, IMU and fusion stages over a whole run (all its IMUs).
+
+    ``sink(stream, message)``, if given, sees the messages the live services would
+    have published, in the fusion's order: ``"imu"`` (the first IMU's calibrated
+    samples), ``"wheels"`` (wheel odometry) and ``"fused"``."""
     encoder = EncoderStage(geometry_of(run))
     wheels = wheel_odometry(run, encoder)
     ids = list(run.imus())
@@ -187,8 +197,11 @@ def replay_run(
     j, nw = 0, len(events)
     seqs = [0] * len(ids)
 
+    emit = sink or _no_sink
+
     def add(f: FusedOdometry | None) -> None:
         if f is not None:
+            emit("fused", f)
             c = f.cov_pose
             fused_rows.append(
                 (f.t, f.x, f.y, f.yaw, f.vx, f.wz, c[0], c[4], c[8], f.gyro_bias_rad_s,
@@ -197,6 +210,7 @@ def replay_run(
 
     def correct(event: tuple) -> None:
         if event[1] == 0:
+            emit("wheels", event[3])
             add(fusion.on_wheels(event[3]))  # an estimate only while the IMU is silent
         else:
             fusion.on_pose(event[3])
@@ -212,6 +226,7 @@ def replay_run(
             continue
         if k == 0:
             imu_out.append(imu_dr.update(s))
+            emit("imu", s)
         add(fusion.on_imu(s))
         if bar is not None and not i % 512:
             bar.update(i)

@@ -1,4 +1,8 @@
-"""``chairodom rosbag``: a bus recording as a ROS 2 bag (MCAP storage, CDR messages).
+"""``chairodom rosbag``: a run as a ROS 2 bag (MCAP storage, CDR messages).
+
+From a bus recording (``record``, ``up --record``): what the chair published; from a
+dataset directory (or its MCAP): its offline replay, the messages the live services
+would have published (the replay equals the live pipeline, message for message).
 
 What a ROS 2 system expects of wheel odometry (REP-103/105): ``/odom``
 ``nav_msgs/msg/Odometry`` in frame ``odom`` with child ``base_link`` and covariance,
@@ -18,16 +22,18 @@ from __future__ import annotations
 
 import math
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
+from msgspec import Struct
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from chairodom.bus import Keys
 from chairodom.common.errors import DatasetError, DecodeError
 from chairodom.common.messages import FusedOdometry, ImuSample, WheelOdometry, decode
+from chairodom.export import open_run
 from chairodom.recording import read_recording
 
 __all__ = ["TOPICS", "export_ros2_bag", "fused_covariances"]
@@ -97,13 +103,47 @@ def fused_covariances(f: FusedOdometry) -> tuple[np.ndarray, np.ndarray]:
     return pose, twist
 
 
+def _recorded(
+    rec: Path, keys: Keys, imu: str, counts: dict[str, int]
+) -> Iterator[tuple[str, Struct]]:
+    """The fused, wheel and IMU messages of a bus recording, in recorded order."""
+    kinds: dict[str, tuple[str, type[Struct]]] = {
+        keys.odom_fused(): ("fused", FusedOdometry),
+        keys.odom_wheels(): ("wheels", WheelOdometry),
+        keys.imu(imu): ("imu", ImuSample),
+    }
+    for _, key, payload in read_recording(rec):
+        if key in kinds:
+            what, kind = kinds[key]
+            try:
+                yield what, decode(payload, kind)
+            except DecodeError:
+                counts["skipped"] = counts.get("skipped", 0) + 1  # recorded as it came
+
+
+def _replayed(run_dir: Path) -> list[tuple[str, Struct]]:
+    """What the live services would have published for a run, from its offline replay."""
+    from chairodom.replay import replay_run
+
+    out: list[tuple[str, Struct]] = []
+    with open_run(run_dir) as run:
+        replay_run(run, sink=lambda what, m: out.append((what, m)))
+    return out
+
+
 def export_ros2_bag(
-    rec: Path, out: Path, keys: Keys | None = None, imu: str = "0"
+    source: Path, out: Path, keys: Keys | None = None, imu: str = "0"
 ) -> dict[str, int]:
-    """Write the ROS 2 bag ``out`` (a directory) from recording ``rec``; messages per topic."""
+    """Write the ROS 2 bag ``out`` (a directory) from a bus recording, or from a run (a
+    dataset directory, or an MCAP of one without fused odometry: replayed offline, the
+    first IMU's samples on ``/imu/data``); messages per topic."""
     keys = keys or Keys()
-    wanted = {keys.odom_fused(): "fused", keys.odom_wheels(): "wheels", keys.imu(imu): "imu"}
     counts = dict.fromkeys(TOPICS, 0)
+    messages: Iterable[tuple[str, Struct]] = (
+        _recorded(source, keys, imu, counts)
+        if source.is_file() and _has_odometry(source, keys)
+        else _replayed(source)
+    )
     if out.exists():
         raise DatasetError(f"{out}: exists (a ROS 2 bag is a new directory)")
     with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as bag:
@@ -116,21 +156,22 @@ def export_ros2_bag(
             bag.write(conns[topic], max(0, round(t * 1e9)), data)
             counts[topic] += 1
 
-        for _, key, payload in read_recording(rec):
-            try:
-                _convert(put, wanted.get(key), payload)
-            except DecodeError:
-                counts["skipped"] = counts.get("skipped", 0) + 1  # recorded as it came
+        for what, msg in messages:
+            _convert(put, what, msg)
     if not counts["/odom"]:
         shutil.rmtree(out)
-        raise DatasetError(f"{rec}: no fused odometry of chair {keys.chair} recorded")
+        raise DatasetError(f"{source}: no fused odometry of chair {keys.chair} recorded")
     return counts
 
 
-def _convert(put: Callable[[str, float, object], None], what: str | None, payload: bytes) -> None:
-    """One recorded message onto its topics (see the module docstring)."""
+def _has_odometry(rec: Path, keys: Keys) -> bool:
+    return any(key == keys.odom_fused() for _, key, _ in read_recording(rec))
+
+
+def _convert(put: Callable[[str, float, object], None], what: str, msg: Struct) -> None:
+    """One message onto its topics (see the module docstring)."""
     if what == "fused":
-        f = decode(payload, FusedOdometry)
+        f: FusedOdometry = msg  # type: ignore[assignment]
         q = _quat(f.roll, f.pitch, f.yaw)
         pose_cov, twist_cov = fused_covariances(f)
         put("/odom", f.t, _odometry(f.t, f.x, f.y, q, f.vx, f.wz, pose_cov, twist_cov))
@@ -141,12 +182,12 @@ def _convert(put: Callable[[str, float, object], None], what: str | None, payloa
         )
         put("/tf", f.t, T["tf2_msgs/msg/TFMessage"](transforms=[tf]))
     elif what == "wheels":
-        w = decode(payload, WheelOdometry)
+        w: WheelOdometry = msg  # type: ignore[assignment]
         zero = np.zeros((6, 6))
         put("/wheel/odom", w.t, _odometry(w.t, w.x, w.y, _quat(0.0, 0.0, w.yaw), w.vx,
                                           w.wz, zero, zero))  # fmt: skip
     elif what == "imu":
-        s = decode(payload, ImuSample)
+        s: ImuSample = msg  # type: ignore[assignment]
         no_orientation = np.zeros(9)
         no_orientation[0] = -1.0
         put("/imu/data", s.t, T["sensor_msgs/msg/Imu"](

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from live import chairodom, endpoint, free_port, stop
 from rosbags.highlevel import AnyReader
 
@@ -23,16 +24,46 @@ def _yaw(q) -> float:  # type: ignore[no-untyped-def]
     return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
 
 
-def test_a_recorded_drive_exports_to_a_ros2_bag_that_rosbags_reads(tmp_path: Path) -> None:
-    simulate(tmp_path / "run", seed=2)
-    rec, bag = tmp_path / "bus.mcap", tmp_path / "bag"
-    up = chairodom("up", "--source", f"replay:{tmp_path / 'run'}", "--speed", "0",
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):  # type: ignore[no-untyped-def]
+    """A simulated run and the recording of its replay through the bus."""
+    d = tmp_path_factory.mktemp("ros2")
+    simulate(d / "run", seed=2)
+    rec = d / "bus.mcap"
+    up = chairodom("up", "--source", f"replay:{d / 'run'}", "--speed", "0",
                    "--listen", endpoint(free_port()), "--record", str(rec))  # fmt: skip
     try:
         _, err = up.communicate(timeout=180)
     finally:
         stop(up)
     assert up.returncode == 0, err
+    return d / "run", rec
+
+
+def _bag(source: Path, bag: Path) -> dict[str, list]:  # type: ignore[type-arg]
+    subprocess.run([sys.executable, "-m", "chairodom", "rosbag", str(source), str(bag)], check=True)
+    got: dict[str, list] = {}  # type: ignore[type-arg]
+    with AnyReader([bag]) as reader:
+        for conn, t_ns, raw in reader.messages():
+            got.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
+    return got
+
+
+def test_a_run_directory_exports_the_same_bag_as_its_recording(drive, tmp_path: Path) -> None:
+    """From the directory the bag is made by the offline replay: the same odometry as
+    the recorded live pipeline's, message for message."""
+    run_dir, rec = drive
+    live, offline = _bag(rec, tmp_path / "live"), _bag(run_dir, tmp_path / "offline")
+    assert len(offline["/odom"]) == len(live["/odom"]) and len(offline["/imu/data"]) == len(
+        live["/imu/data"]
+    )
+    for (ta, a), (tb, b) in zip(live["/odom"], offline["/odom"], strict=True):
+        assert ta == tb and abs(a.pose.pose.position.x - b.pose.pose.position.x) < 1e-9
+
+
+def test_a_recorded_drive_exports_to_a_ros2_bag_that_rosbags_reads(drive, tmp_path: Path) -> None:
+    _, rec = drive
+    bag = tmp_path / "bag"
     subprocess.run([sys.executable, "-m", "chairodom", "rosbag", str(rec), str(bag)], check=True)
     fused = [decode(p, FusedOdometry) for _, k, p in read_recording(rec) if k == KEYS.odom_fused()]
     imu = [decode(p, ImuSample) for _, k, p in read_recording(rec) if k == KEYS.imu()]
