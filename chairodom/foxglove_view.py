@@ -34,6 +34,7 @@ from foxglove.messages import (
 
 from chairodom.bus import BusOptions, StopFlag, open_session
 from chairodom.common.errors import DecodeError
+from chairodom.common.frames import quat_from_euler
 from chairodom.common.messages import (
     FusedOdometry,
     ImuSample,
@@ -41,7 +42,7 @@ from chairodom.common.messages import (
     WheelOdometry,
     decode,
 )
-from chairodom.recording import object_schema
+from chairodom.recording import object_schema, sec_nsec
 
 __all__ = ["TOPICS", "FoxgloveBridge", "run_foxglove"]
 
@@ -51,12 +52,12 @@ TOPICS = ("/tf", "/odom/fused", "/odom/wheels", "/trajectory", "/fused", "/imu",
 
 
 def _stamp(t: float) -> Timestamp:
-    sec = math.floor(t)
-    return Timestamp(sec, min(round((t - sec) * 1e9), 999_999_999))
+    return Timestamp(*sec_nsec(t))
 
 
 def _parts(x: float, y: float, yaw: float) -> tuple[Vector3, Quaternion]:
-    return Vector3(x=x, y=y, z=0.0), Quaternion(z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+    w, qx, qy, qz = quat_from_euler(0.0, 0.0, yaw).tolist()
+    return Vector3(x=x, y=y, z=0.0), Quaternion(x=qx, y=qy, z=qz, w=w)
 
 
 def _pose(x: float, y: float, yaw: float) -> Pose:

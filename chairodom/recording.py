@@ -19,6 +19,7 @@ the previous format (``chairodom-recording 1`` frames) are still read.
 from __future__ import annotations
 
 import json
+import math
 import struct
 import time
 from collections.abc import Iterator
@@ -51,6 +52,7 @@ __all__ = [
     "object_schema",
     "read_attachments",
     "read_recording",
+    "sec_nsec",
 ]
 
 LEGACY_MAGIC = b"chairodom-recording 1\n"
@@ -58,6 +60,12 @@ _MCAP_MAGIC = b"\x89MCAP"
 _LEN = struct.Struct("<I")
 _legacy = msgspec.msgpack.Decoder(tuple[float, str, bytes])
 _PROFILE = "chairodom"
+
+
+def sec_nsec(t: float) -> tuple[int, int]:
+    """``t`` (s) as whole seconds and nanoseconds, the stamp of ROS and Foxglove."""
+    sec = math.floor(t)
+    return sec, min(round((t - sec) * 1e9), 999_999_999)
 
 
 def object_schema(kind: type[msgspec.Struct]) -> dict[str, object]:

@@ -20,7 +20,6 @@ as do the unmeasured twist entries. The wheels-only odometry states no covarianc
 
 from __future__ import annotations
 
-import math
 import shutil
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -32,9 +31,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from chairodom.bus import Keys
 from chairodom.common.errors import DatasetError, DecodeError
+from chairodom.common.frames import quat_from_euler
 from chairodom.common.messages import FusedOdometry, ImuSample, WheelOdometry, decode
 from chairodom.export import open_run
-from chairodom.recording import read_recording
+from chairodom.recording import read_recording, sec_nsec
 
 __all__ = ["TOPICS", "export_ros2_bag", "fused_covariances"]
 
@@ -51,10 +51,8 @@ T = _TS.types
 
 
 def _stamp(t: float) -> object:
-    sec = math.floor(t)
-    return T["builtin_interfaces/msg/Time"](
-        sec=sec, nanosec=min(round((t - sec) * 1e9), 999_999_999)
-    )
+    sec, nsec = sec_nsec(t)
+    return T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
 
 
 def _header(t: float, frame: str) -> object:
@@ -62,15 +60,8 @@ def _header(t: float, frame: str) -> object:
 
 
 def _quat(roll: float, pitch: float, yaw: float) -> object:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return T["geometry_msgs/msg/Quaternion"](
-        x=sr * cp * cy - cr * sp * sy,
-        y=cr * sp * cy + sr * cp * sy,
-        z=cr * cp * sy - sr * sp * cy,
-        w=cr * cp * cy + sr * sp * sy,
-    )
+    w, x, y, z = quat_from_euler(roll, pitch, yaw).tolist()
+    return T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
 
 
 def _vec(x: float, y: float, z: float) -> object:
