@@ -232,6 +232,11 @@ class Health:
         self.key = keys.health(service)
         self._token = session.liveliness().declare_token(self.key)
         self._pub = session.declare_publisher(self.key)
+        # "done" ends a stream for its subscribers: it must not be dropped, and it comes
+        # after the data the service put before it (same link, in order)
+        self._final = session.declare_publisher(
+            self.key, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self.period_s = period_s
         self._next = 0.0
         self._last: dict[str, int] = {}
@@ -255,7 +260,7 @@ class Health:
             return
         dt = max(now - self._t_last, 1e-9)
         rates = {k: (counts.get(k, 0) - self._last.get(k, 0)) / dt for k in rate_keys}
-        self._pub.put(
+        (self._final if status == "done" else self._pub).put(
             encode(
                 StageHealth(
                     t=time.time(),

@@ -46,6 +46,8 @@ from chairodom.services.fusion.stage import FusionStage
 
 __all__ = ["FusionServiceOptions", "run"]
 
+GONE_QUIET_S = 0.5  # a gone source's stream ends after this long without its data
+
 log = logging.getLogger("chairodom.fusion")
 
 
@@ -161,6 +163,7 @@ class _Loop:
         self.from_history = 0  # live samples dropped as already replayed from a history
         self.late_since: float | None = None  # since when late inputs wait (monotonic s)
         self.stamps: dict[str, StampGuard] = {}  # stream -> its stamps so far
+        self.gone: dict[str, float] = {}  # stream -> when its source's token went
         self.filled = 0  # samples lost on the way, taken from the sources' histories
         for c in cals:
             self._calibration(c)
@@ -217,8 +220,8 @@ class _Loop:
             h = decode(payload, StageHealth)
             if h.status == "done":
                 m.end(self.sources[h.service])
-        elif kind == "gone":
-            m.end(self.sources[payload.decode()])
+        elif kind == "gone":  # ends the stream once its data in flight have come
+            self.gone.setdefault(self.sources[payload.decode()], now)
         elif self.stage is None:
             self.pending.append((kind, payload, now))
             return
@@ -303,11 +306,21 @@ class _Loop:
                 self.rejected_decode += 1
                 if self.rejected_decode <= 10 or not self.rejected_decode % 1000:
                     log.warning("rejected payload (%d so far): %s", self.rejected_decode, err)
+            self._end_gone(now)
             if self.stage is not None:
                 self._release(now)
                 self._settle(now, inbox.empty())
             if self._report():
                 return
+
+    def _end_gone(self, now: float) -> None:
+        """A source whose liveliness token went (it exited, or died) has ended once its
+        data stop coming: the token's removal travels ahead of the data still queued
+        behind a slow link, which would otherwise arrive after the stream was closed."""
+        for stream, at in list(self.gone.items()):
+            if now - max(at, self.seen.get(stream, -math.inf)) > GONE_QUIET_S:
+                self.merger.end(stream)
+                del self.gone[stream]
 
     def _release(self, now: float) -> None:
         for which, msg in self.merger.pop(now):
