@@ -25,6 +25,9 @@ __all__ = [
 MAX_ACC_M_S2 = 16 * 9.81 * 1.05
 MAX_GYRO_RAD_S = math.radians(2000) * 1.05
 MAX_WHEEL_RAD_S = 200.0  # ~ 35 m/s on a 0.17 m wheel: no chair does this
+MAX_SPEED_M_S = 50.0  # wheel odometry: beyond it a reading is corrupt, not fast
+MAX_INTERVAL_S = 10.0  # one wheel reading's interval
+MAX_ODOMETER = 1e7  # m (and rad of accumulated heading): 10,000 km of driving
 
 
 def check_imu(m: RawImu | ImuSample) -> str | None:
@@ -57,14 +60,27 @@ def check_wheels(m: RawWheels) -> str | None:
 
 
 def check_wheel_odometry(m: WheelOdometry) -> str | None:
+    """Every number the fusion reads finite (the heading too: it bridges IMU gaps), the
+    interval positive and under ``MAX_INTERVAL_S``, speeds and travels physical."""
     if not math.isfinite(m.t + m.dt + m.t_v + m.travel_m + m.vx + m.wz):
         return "non_finite"
-    if not m.dt > 0:
+    if not math.isfinite(m.x + m.y + m.yaw + m.distance_m + m.left_m_s + m.right_m_s):
+        return "non_finite"
+    if not 0 < m.dt <= MAX_INTERVAL_S:
         return "bad_interval"
     extra = [v for v in (m.left_m, m.right_m, m.track_width_m) if v is not None]
     if not math.isfinite(sum(extra)):
         return "non_finite"
     if m.track_width_m is not None and not m.track_width_m > 0:
+        return "out_of_range"
+    steps = [abs(v) for v in (m.left_m, m.right_m) if v is not None]
+    if (
+        max(abs(m.vx), abs(m.left_m_s), abs(m.right_m_s), *(d / m.dt for d in steps))
+        > (MAX_SPEED_M_S)
+        or abs(m.wz) > MAX_GYRO_RAD_S
+    ):
+        return "out_of_range"
+    if max(abs(m.x), abs(m.y), abs(m.yaw), abs(m.distance_m), abs(m.travel_m)) > MAX_ODOMETER:
         return "out_of_range"
     return None
 

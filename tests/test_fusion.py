@@ -186,3 +186,33 @@ def test_a_single_imu_stage_takes_any_imu_id() -> None:
     for k in range(5):
         assert st.on_imu(msgspec.structs.replace(_imu(1.0 + 0.01 * k), imu="x")) is None
     assert st.engine.counts["imu"] == 5 and st.on_imu(_imu(1.1)) is not None
+
+
+def test_wheel_odometry_with_a_corrupt_field_is_refused() -> None:
+    """Every field the fusion reads is checked (a NaN heading passed before, and a
+    bridged IMU gap took it into the state: the bus fuzz test found it)."""
+    st = FusionStage(_cal())
+    good = _wheels(1.0, 0.02, 0.01, 0.5)
+    bad = {"yaw": math.nan, "x": math.inf, "left_m_s": math.nan, "vx": 1e6, "dt": 1e3,
+           "travel_m": 1e300, "wz": 1e3}  # fmt: skip
+    for field, value in bad.items():
+        assert st.on_wheels(msgspec.structs.replace(good, **{field: value})) is None
+    counts = st.counts.as_dict()
+    assert counts["rejected_non_finite"] == 3 and counts["rejected_out_of_range"] == 3
+    assert counts["rejected_bad_interval"] == 1 and st.engine.counts["wheels"] == 0
+
+
+def test_a_corrupt_state_restarts_from_the_last_sound_one() -> None:
+    """Last line of defence: should an input the checks let through corrupt the state,
+    the output is refused and counted and the engine goes on from a recent sound state."""
+    st = FusionStage(_cal())
+    for k in range(300):
+        assert st.on_imu(_imu(10.0 + 0.01 * k, wz=0.1)) is not None
+    st.engine.ekf.x[0, 0] = math.nan
+    assert st.on_imu(_imu(13.0, wz=0.1)) is None
+    assert st.counts.as_dict()["rejected_non_finite_state"] == 1
+    outs = [st.on_imu(_imu(13.01 + 0.01 * k, wz=0.1)) for k in range(50)]
+    assert all(o is not None and math.isfinite(o.x + o.yaw) for o in outs)
+    # from the state saved at most 1 s before (the second since is a gap, not integrated),
+    # not from the origin: 0.2 rad at 12 s, then 0.5 s more at 0.1 rad/s
+    assert abs(outs[-1].yaw - 0.249) < 0.011

@@ -10,6 +10,7 @@ from chairodom.common.imu_array import ImuArray
 from chairodom.common.lagged import DUPLICATE, HELD, LateInputs
 from chairodom.common.messages import (
     FusedOdometry,
+    FusionCheckpoint,
     ImuCalibration,
     ImuSample,
     PoseFix,
@@ -61,9 +62,12 @@ class FusionStage:
         more: Sequence[ImuCalibration] = (),
         keep_s: float = 10.0,
     ) -> None:
+        self._make = lambda: FusionEngine(calibration, cfg)
+        self.keep_s = keep_s
         self.lag: LateInputs[FusionEngine, _Item, FusedOdometry | bool | None] = LateInputs(
-            FusionEngine(calibration, cfg), _apply, keep_s=keep_s
+            self._make(), _apply, keep_s=keep_s
         )
+        self._good: FusionCheckpoint | None = None  # the state at a recent sound output
         self.primary = calibration.imu
         cals = [calibration, *more]
         if len({c.imu for c in cals}) != len(cals):
@@ -72,6 +76,23 @@ class FusionStage:
         self.ranks = {c.imu: k for k, c in enumerate(cals)}  # the first IMU first at ties
         self.counts = StageCounts("fusion")
         self.stamps = {c.imu: StampGuard() for c in cals} | {"wheels": StampGuard()}
+
+    def _sound(self, out: FusedOdometry) -> FusedOdometry | None:
+        """The output if it is finite; if not, the engine's state is corrupt (an input
+        the checks let through): it restarts from the last sound state, the output is
+        refused and counted. NaN never leaves the stage."""
+        if math.isfinite(out.x + out.y + out.yaw + out.vx + out.wz + sum(out.cov_pose)):
+            if self._good is None or out.t - self._good.t >= 1.0:
+                self._good = self.engine.checkpoint()
+            return out
+        self.counts.reject(
+            "non_finite_state", f"t={out.t}: restarted from t={self._good and self._good.t}"
+        )
+        engine = self._make()
+        if self._good is not None:
+            engine.resume(self._good)
+        self.lag = LateInputs(engine, _apply, keep_s=self.keep_s)
+        return None
 
     @property
     def engine(self) -> FusionEngine:
@@ -107,7 +128,9 @@ class FusionStage:
             return None
         if s.imu != self.primary:
             return None  # it has advanced the filter; the output keeps the first IMU's rate
-        self.counts.published()
+        out = self._sound(out)  # type: ignore[arg-type]
+        if out is not None:
+            self.counts.published()
         return out
 
     def on_wheels(self, w: WheelOdometry, imu_silent: bool | None = None) -> FusedOdometry | None:
@@ -125,8 +148,10 @@ class FusionStage:
             self.counts.reject("duplicate", f"wheels t={w.t}")
         if out is None or out is HELD or out is DUPLICATE:
             return None
-        self.counts.published()
-        return out  # type: ignore[return-value]
+        out = self._sound(out)  # type: ignore[arg-type]
+        if out is not None:
+            self.counts.published()
+        return out
 
     def on_pose(self, p: PoseFix) -> None:
         self.counts.received()
