@@ -46,7 +46,7 @@ from chairodom.services.fusion.stage import FusionStage
 
 __all__ = ["FusionServiceOptions", "run"]
 
-GONE_QUIET_S = 0.5  # a gone source's stream ends after this long without its data
+END_QUIET_S = 0.5  # a stream whose source is done or gone ends after this long without data
 
 log = logging.getLogger("chairodom.fusion")
 
@@ -163,7 +163,7 @@ class _Loop:
         self.from_history = 0  # live samples dropped as already replayed from a history
         self.late_since: float | None = None  # since when late inputs wait (monotonic s)
         self.stamps: dict[str, StampGuard] = {}  # stream -> its stamps so far
-        self.gone: dict[str, float] = {}  # stream -> when its source's token went
+        self.ending: dict[str, float] = {}  # stream -> when its source said done or went
         self.filled = 0  # samples lost on the way, taken from the sources' histories
         for c in cals:
             self._calibration(c)
@@ -213,15 +213,14 @@ class _Loop:
 
     def _take(self, kind: str, payload: bytes, now: float) -> None:
         """One inbox item into the merger (raises DecodeError for a bad payload)."""
-        m = self.merger
         if kind == "cal":
             self._calibration(decode(payload, ImuCalibration))
         elif kind == "health":
             h = decode(payload, StageHealth)
-            if h.status == "done":
-                m.end(self.sources[h.service])
-        elif kind == "gone":  # ends the stream once its data in flight have come
-            self.gone.setdefault(self.sources[payload.decode()], now)
+            if h.status == "done":  # both end the stream once its data in flight have come
+                self.ending.setdefault(self.sources[h.service], now)
+        elif kind == "gone":
+            self.ending.setdefault(self.sources[payload.decode()], now)
         elif self.stage is None:
             self.pending.append((kind, payload, now))
             return
@@ -306,21 +305,25 @@ class _Loop:
                 self.rejected_decode += 1
                 if self.rejected_decode <= 10 or not self.rejected_decode % 1000:
                     log.warning("rejected payload (%d so far): %s", self.rejected_decode, err)
-            self._end_gone(now)
+            idle = inbox.empty()
+            if idle:
+                self._end_streams(now)
             if self.stage is not None:
                 self._release(now)
-                self._settle(now, inbox.empty())
-            if self._report():
+                self._settle(now, idle)
+            if self._report(idle):
                 return
 
-    def _end_gone(self, now: float) -> None:
-        """A source whose liveliness token went (it exited, or died) has ended once its
-        data stop coming: the token's removal travels ahead of the data still queued
-        behind a slow link, which would otherwise arrive after the stream was closed."""
-        for stream, at in list(self.gone.items()):
-            if now - max(at, self.seen.get(stream, -math.inf)) > GONE_QUIET_S:
+    def _end_streams(self, now: float) -> None:
+        """A source that said it is done, or whose liveliness token went (it exited, or
+        died), has ended once its data stop coming: that word travels on other keys (the
+        token's removal even ahead of data queued behind a slow link), so data of the
+        stream may still be on the way. Called with the inbox empty: what had arrived
+        is taken, ``seen`` is current."""
+        for stream, at in list(self.ending.items()):
+            if now - max(at, self.seen.get(stream, -math.inf)) > END_QUIET_S:
                 self.merger.end(stream)
-                del self.gone[stream]
+                del self.ending[stream]
 
     def _release(self, now: float) -> None:
         for which, msg in self.merger.pop(now):
@@ -371,11 +374,11 @@ class _Loop:
             if now - t > after_s and not m.ended(k)
         ]
 
-    def _report(self) -> bool:
+    def _report(self, idle: bool = True) -> bool:
         """Health now and then; True when a finite run is over."""
         m = self.merger
         ended = all(m.ended(s) for s in self.sources.values())
-        done = self.o.exit_when_done and ended and not len(m)
+        done = self.o.exit_when_done and ended and not len(m) and idle  # nothing left to take
         if self.stage is None:
             if self.health.due():
                 self.health.report(
