@@ -216,3 +216,14 @@ def test_a_corrupt_state_restarts_from_the_last_sound_one() -> None:
     # from the state saved at most 1 s before (the second since is a gap, not integrated),
     # not from the origin: 0.2 rad at 12 s, then 0.5 s more at 0.1 rad/s
     assert abs(outs[-1].yaw - 0.249) < 0.011
+
+
+def test_a_stray_stamp_under_another_imu_id_is_refused_too() -> None:
+    """One IMU takes any id as its stream, so the stamp guard covers them all: a sample
+    an hour ahead under another id would have made every later sample stale."""
+    st = FusionStage(_cal())
+    for k in range(50):
+        assert st.on_imu(_imu(10.0 + 0.01 * k)) is not None
+    assert st.on_imu(msgspec.structs.replace(_imu(3600.0), imu="x")) is None
+    assert st.counts.as_dict()["rejected_time_jump"] == 1
+    assert st.on_imu(_imu(10.6)) is not None

@@ -182,6 +182,6 @@ def test_malformed_payloads_are_counted_and_never_fatal(service: str, tmp_path) 
         time.sleep(0.2)
     assert sent[0] >= 120
     assert health[-1].counts.get("rejected_decode", 0) > 0  # the garbage was seen as such
-    assert outputs  # the valid samples among them went through
+    assert outputs, health[-1].counts  # the valid samples among them went through
     bad = [o for o in outputs if not _finite(o)]
     assert not bad, bad[:3]

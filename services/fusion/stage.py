@@ -102,8 +102,11 @@ class FusionStage:
     def on_imu(self, s: ImuSample) -> FusedOdometry | None:
         self.counts.received()
         reason = check_imu(s)
-        if reason is None and s.imu in self.stamps:
-            reason = self.stamps[s.imu].check(s.t)
+        # An array of one takes any id as its stream: one guard for them all (a stray
+        # stamp under another id would otherwise drag the filter's time with it).
+        guard = self.stamps.get(s.imu if len(self.ranks) > 1 else self.primary)
+        if reason is None and guard is not None:
+            reason = guard.check(s.t)
         if reason is not None:
             self.counts.reject(reason, f"imu {s.imu} t={s.t}")
             return None
