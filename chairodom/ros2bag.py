@@ -21,7 +21,7 @@ as do the unmeasured twist entries. The wheels-only odometry states no covarianc
 from __future__ import annotations
 
 import shutil
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -130,11 +130,9 @@ def export_ros2_bag(
     first IMU's samples on ``/imu/data``); messages per topic."""
     keys = keys or Keys()
     counts = dict.fromkeys(TOPICS, 0)
-    messages: Iterable[tuple[str, Struct]] = (
-        _recorded(source, keys, imu, counts)
-        if source.is_file() and _has_odometry(source, keys)
-        else _replayed(source)
-    )
+    messages = list(_recorded(source, keys, imu, counts)) if source.is_file() else []
+    if not any(what == "fused" for what, _ in messages):  # a run, not a bus recording
+        messages = _replayed(source)
     if out.exists():
         raise DatasetError(f"{out}: exists (a ROS 2 bag is a new directory)")
     with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as bag:
@@ -153,10 +151,6 @@ def export_ros2_bag(
         shutil.rmtree(out)
         raise DatasetError(f"{source}: no fused odometry of chair {keys.chair} recorded")
     return counts
-
-
-def _has_odometry(rec: Path, keys: Keys) -> bool:
-    return any(key == keys.odom_fused() for _, key, _ in read_recording(rec))
 
 
 def _convert(put: Callable[[str, float, object], None], what: str, msg: Struct) -> None:
