@@ -70,7 +70,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _simulate(args: argparse.Namespace) -> int:
     from chairodom.sim import simulate
+    from chairodom.sim.vibration import DEFAULT_BAND_HZ, parse_band
 
+    band = DEFAULT_BAND_HZ if args.vibration_band is None else parse_band(args.vibration_band)
     r = simulate(
         args.out,
         route=args.route,
@@ -82,11 +84,17 @@ def _simulate(args: argparse.Namespace) -> int:
         mount_tilt_deg=args.mount_tilt_deg,
         imu_count=args.imus,
         terrain=args.terrain,
+        vibration_m_s2=args.vibration,
+        vibration_band_hz=band,
+        start=args.start,
+        accel_m_s2=args.accel,
     )
     floor = "" if args.terrain == "flat" else f", {args.terrain} floor"
+    start = "" if args.start == "rest" else f", {args.start} start"
+    shake = f", vibration {args.vibration:g} m/s^2" if args.vibration else ""
     imus = f" (IMU 0 of {args.imus})" if args.imus > 1 else ""
     print(
-        f"simulated {args.route} (seed {args.seed}{floor}): {r.duration_s:.1f} s, "
+        f"simulated {args.route} (seed {args.seed}{floor}{start}{shake}): {r.duration_s:.1f} s, "
         f"{r.n_imu} IMU{imus} and {r.n_wheels} wheel rows -> {r.path}"
     )
     return 0
@@ -377,6 +385,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print one JSON object instead")
     sp.add_argument("--calibration", metavar="FILE", help="stored IMU calibration (JSON)")
 
+    from chairodom.sim.routes import STARTS
     from chairodom.sim.terrain import TERRAINS
 
     sp = add("simulate", _simulate, "Simulate a wheelchair run into a dataset directory.")
@@ -402,6 +411,28 @@ def _parser() -> argparse.ArgumentParser:
         help="IMUs on the chair, 1..4 (imu.csv, then imu-1.csv ...)",
     )
     sp.add_argument("--terrain", choices=TERRAINS, default="flat", help="floor under the route")
+    sp.add_argument(
+        "--vibration",
+        type=float,
+        default=0.0,
+        metavar="M_S2",
+        help="frame vibration: rms specific force at 0.6 m/s, 0..5 (default 0: off)",
+    )
+    sp.add_argument(
+        "--vibration-band", metavar="LO,HI", help="its frequency band in Hz (default 1,8)"
+    )
+    sp.add_argument(
+        "--start",
+        choices=STARTS,
+        default="rest",
+        help="rest (as usual), turn (first an in-place turn) or moving (recorded at speed)",
+    )
+    sp.add_argument(
+        "--accel",
+        type=float,
+        metavar="M_S2",
+        help="cruise acceleration of straights and paths, 0.05..0.5 (default 0.4)",
+    )
 
     sp = add("bench", _bench, "Measure replay throughput, or live latency and CPU over the bus.")
     sp.add_argument("what", choices=["replay", "latency"])

@@ -5,8 +5,9 @@ True specific force at the sensor, base axes (flat floor, g = [0, 0, -9.81])::
     f_b = a + alpha x r + w x (w x r) - g,   a = [dv/dt, v w, 0],
     w = [0, 0, w],  alpha = [0, 0, dw/dt],   r = lever arm (base origin -> IMU)
 
-and the true rate is ``w`` (on slopes ``terrain.SurfaceMotion.true_imu`` gives
-both); both are taken into sensor axes by ``R(q)^T``
+and the true rate is ``w`` (on slopes ``terrain.SurfaceMotion.true_imu_base`` gives
+both); ``true_imu_base`` returns them in base axes (where ``vibration`` adds the
+frame's wobble), ``true_imu`` in sensor axes, by ``R(q)^T``
 (``q_imu_to_base``: ``v_base = R(q) v_sensor``). The measurement is::
 
     y = M y_true + b(t) + n + vib(|wheel speed|),   then 16-bit quantised
@@ -57,6 +58,7 @@ __all__ = [
     "measure_imu",
     "tilted_mounting",
     "true_imu",
+    "true_imu_base",
 ]
 
 Array = NDArray[np.float64]
@@ -133,17 +135,26 @@ def draw_lever_arm(rng: np.random.Generator) -> Array:
     return rng.uniform(lo, hi)
 
 
-def true_imu(
-    v: Array, w: Array, dv: Array, dw: Array, q_imu_to_base: Array, lever_arm_m: Array
+def true_imu_base(
+    v: Array, w: Array, dv: Array, dw: Array, lever_arm_m: Array
 ) -> tuple[Array, Array]:
-    """True specific force (m/s^2) and rate (rad/s), (n, 3) each, sensor axes."""
+    """True specific force (m/s^2) at the lever arm and rate (rad/s), (n, 3) each,
+    base axes, on a flat floor."""
     rx, ry, _ = lever_arm_m
     w2 = w * w
     f_base = np.column_stack(
         [dv - dw * ry - w2 * rx, v * w + dw * rx - w2 * ry, np.full_like(v, G_M_S2)]
     )
-    rot = quat_to_matrix(q_imu_to_base)
     omega_base = np.column_stack([np.zeros_like(w), np.zeros_like(w), w])
+    return f_base, omega_base
+
+
+def true_imu(
+    v: Array, w: Array, dv: Array, dw: Array, q_imu_to_base: Array, lever_arm_m: Array
+) -> tuple[Array, Array]:
+    """True specific force (m/s^2) and rate (rad/s), (n, 3) each, sensor axes."""
+    f_base, omega_base = true_imu_base(v, w, dv, dw, lever_arm_m)
+    rot = quat_to_matrix(q_imu_to_base)
     return f_base @ rot, omega_base @ rot  # row-wise R^T x
 
 

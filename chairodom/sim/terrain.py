@@ -204,9 +204,9 @@ class SurfaceMotion:
         _, roll, pitch = attitude(hx, hy, yaw)
         return np.column_stack([pose, self.terrain.height(x, y), roll + 0.0, pitch + 0.0])
 
-    def true_imu(self, t: Array, q_imu_to_base: Array, lever_arm_m: Array) -> tuple[Array, Array]:
-        """Noise-free specific force (m/s^2) and rate (rad/s) at times ``t``, sensor axes
-        (what ``sensors.true_imu`` gives on a flat floor)."""
+    def true_imu_base(self, t: Array, lever_arm_m: Array) -> tuple[Array, Array]:
+        """Noise-free specific force (m/s^2) at the lever arm and rate (rad/s) at times
+        ``t``, base axes (what ``sensors.true_imu_base`` gives on a flat floor)."""
         dt, n = self.traj.dt_s, len(self.speed_m_s)
         p = self.p_m + self.rot @ np.asarray(lever_arm_m, dtype=float)
         acc = (p[2:] - 2.0 * p[1:-1] + p[:-2]) / (dt * dt)  # at the inner nodes 1..n-1
@@ -216,8 +216,21 @@ class SurfaceMotion:
         mid = (np.arange(n) + 0.5) * dt
         f = np.column_stack([np.interp(t, inner, f_base[:, i]) for i in range(3)])
         om = np.column_stack([np.interp(t, mid, self.omega_b_rad_s[:, i]) for i in range(3)])
+        return f, om
+
+    def true_imu(self, t: Array, q_imu_to_base: Array, lever_arm_m: Array) -> tuple[Array, Array]:
+        """``true_imu_base`` in sensor axes (what ``sensors.true_imu`` gives on a flat floor)."""
+        f, om = self.true_imu_base(t, lever_arm_m)
         rot_s = quat_to_matrix(q_imu_to_base)
         return f @ rot_s, om @ rot_s  # row-wise R^T x
+
+    def angular_acceleration_at(self, t: Array) -> Array:
+        """(len(t), 3) time derivative of ``omega_b_rad_s`` (rad/s^2, base axes): differences
+        of the interval rates, at the inner nodes, interpolated."""
+        dt, n = self.traj.dt_s, len(self.speed_m_s)
+        alpha = np.diff(self.omega_b_rad_s, axis=0) / dt
+        inner = np.arange(1, n) * dt
+        return np.column_stack([np.interp(t, inner, alpha[:, i]) for i in range(3)])
 
     def wheel_ground_speeds(self, effective_track_m: float) -> tuple[Array, Array]:
         """Noise-free ground speed (m/s) of the left and right wheel on each interval."""
