@@ -1,7 +1,9 @@
-"""The MPU-9250/6050 driver against the register-level fake: known answers from the datasheets.
+"""The MPU-9250/6500/6050 driver against the register-level fake: known answers from datasheets.
 
-Register values and sensitivities are written out here from RM-MPU-9250A-00 / RM-MPU-6000A-00
-and PS-MPU-9250A-01 rather than taken from the driver's tables, so a wrong table fails.
+Register values and sensitivities are written out here from RM-MPU-9250A-00 / RM-MPU-6500A-00 /
+RM-MPU-6000A-00 and PS-MPU-9250A-01 / PS-MPU-6500A-01 rather than taken from the driver's
+tables, so a wrong table fails. The MPU-6500 (sold on many "MPU-9250" boards) has the 9250's
+registers, scales, temperature formula and 512-byte FIFO (PS-MPU-6500A-01 rev 1.3).
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import itertools
 import math
 import statistics
+import struct
 import time
 from pathlib import Path
 
@@ -25,7 +28,8 @@ from chairodom.hw.mpu9250 import Mpu9250, Mpu9250Config, Mpu9250Source, open_mpu
 G = 9.80665
 WALL0 = 1.7e9  # run clock at the driver's creation, s (an epoch time)
 TIME_RES = 1e-6  # float64 resolves 2.4e-7 s at 1.7e9 s
-PARTS = ("MPU-9250", "MPU-9255", "MPU-6050")
+PARTS = ("MPU-9250", "MPU-9255", "MPU-6500", "MPU-6050")
+WHOAMI = {"MPU-9250": 0x71, "MPU-9255": 0x73, "MPU-6500": 0x70, "MPU-6050": 0x68}  # RM WHO_AM_I
 # register values by setting (RM-MPU-9250A-00 4.4-4.8)
 SMPLRT_DIV = {1000: 0, 500: 1, 250: 3, 200: 4, 100: 9, 50: 19, 10: 99, 3.90625: 255}
 DLPF_CFG = {184: 1, 92: 2, 41: 3, 20: 4, 10: 5, 5: 6}
@@ -69,16 +73,18 @@ def test_each_part_is_recognised(part: str) -> None:
     fake, dev, _ = rig(part)
     dev.open()
     assert dev.part is not None and dev.part.name == part
-    assert fake.regs[regs.WHO_AM_I] == {"MPU-9250": 0x71, "MPU-9255": 0x73, "MPU-6050": 0x68}[part]
+    assert fake.regs[regs.WHO_AM_I] == WHOAMI[part]
 
 
 def test_unknown_part_is_refused_with_a_clear_message() -> None:
     fake, dev, _ = rig()
-    fake.set_whoami(0x70)  # an MPU-6500
+    fake.set_whoami(0x12)  # an ICM-20602, a relative this driver does not know
     with pytest.raises(HardwareError) as err:
         dev.open()
-    msg = str(err.value)
-    assert "0x70" in msg and "0x68 on /dev/i2c-1" in msg and "MPU-9250" in msg and "\n" not in msg
+    assert str(err.value) == (
+        "MPU at 0x68 on /dev/i2c-1: WHO_AM_I reads 0x12, expected 0x71 (MPU-9250), "
+        "0x73 (MPU-9255), 0x70 (MPU-6500) or 0x68 (MPU-6050)"
+    )
 
 
 def test_no_answer_at_the_address_says_so() -> None:
@@ -121,7 +127,9 @@ def test_reset_comes_first_and_is_waited_for() -> None:
     assert t_next - t_reset >= 0.1 - 1e-9  # RM-MPU-6000A-00: wait 100 ms after DEVICE_RESET
 
 
-@pytest.mark.parametrize(("part", "after_reset"), [("MPU-9250", 0x01), ("MPU-6050", 0x40)])
+@pytest.mark.parametrize(
+    ("part", "after_reset"), [("MPU-9250", 0x01), ("MPU-6500", 0x01), ("MPU-6050", 0x40)]
+)
 def test_fake_reset_values(part: str, after_reset: int) -> None:
     fake, _, clock = rig(part)
     fake.write_byte_data(0x68, regs.GYRO_CONFIG, 0x18)
@@ -158,9 +166,10 @@ def test_configuration_out_of_the_tables_is_refused(kw: dict, match: str) -> Non
 # --- scaling --------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("part", PARTS)
 @pytest.mark.parametrize("fs", ACCEL_CONFIG)
-def test_one_g_on_z_at_each_accel_full_scale(fs: int) -> None:
-    fake, dev, clock = rig(fake={"acc_m_s2": (-G / 2, 0.0, G)}, accel_fs_g=fs)
+def test_one_g_on_z_at_each_accel_full_scale(fs: int, part: str) -> None:
+    fake, dev, clock = rig(part, fake={"acc_m_s2": (-G / 2, 0.0, G)}, accel_fs_g=fs)
     dev.open()
     clock.sleep(0.02)
     r = dev.read()
@@ -168,10 +177,11 @@ def test_one_g_on_z_at_each_accel_full_scale(fs: int) -> None:
     assert r.acc_m_s2 == pytest.approx((-G / 2, 0.0, G), abs=1e-12)
 
 
+@pytest.mark.parametrize("part", PARTS)
 @pytest.mark.parametrize("fs", GYRO_CONFIG)
-def test_100_deg_s_at_each_gyro_full_scale(fs: int) -> None:
+def test_100_deg_s_at_each_gyro_full_scale(fs: int, part: str) -> None:
     w = math.radians(100.0)
-    fake, dev, clock = rig(fake={"gyro_rad_s": (-w, 0.0, w)}, gyro_fs_dps=fs)
+    fake, dev, clock = rig(part, fake={"gyro_rad_s": (-w, 0.0, w)}, gyro_fs_dps=fs)
     dev.open()
     clock.sleep(0.02)
     r = dev.read()
@@ -186,6 +196,8 @@ def test_100_deg_s_at_each_gyro_full_scale(fs: int) -> None:
         ("MPU-9250", 21.0, 0, 21.0),  # TEMP_OUT / 333.87 + 21
         ("MPU-9250", 25.0, 1335, 1335 / 333.87 + 21),
         ("MPU-9255", -10.0, -10350, -10350 / 333.87 + 21),
+        ("MPU-6500", 21.0, 0, 21.0),  # PS-MPU-6500A-01: 333.87 LSB/degC, 0 LSB at 21 degC
+        ("MPU-6500", 40.0, 6344, 6344 / 333.87 + 21),
         ("MPU-6050", 36.53, 0, 36.53),  # TEMP_OUT / 340 + 36.53
         ("MPU-6050", 25.0, -3920, -3920 / 340 + 36.53),
     ],
@@ -200,6 +212,32 @@ def test_temperature(part: str, temp_c: float, raw: int, reads_c: float) -> None
     assert r.temp_c == pytest.approx(temp_c, abs=0.5 / 333.87)
 
 
+@pytest.mark.parametrize("part", PARTS)
+def test_burst_samples_follow_a_programmed_motion(part: str) -> None:
+    """Each read is the latest 1 kHz sample of the true motion, scaled back to SI units."""
+
+    def acc(t: float) -> tuple[float, float, float]:
+        return (2.0 * math.sin(t), -3.0, G + math.cos(2.0 * t))
+
+    def gyro(t: float) -> tuple[float, float, float]:
+        return (0.5 * math.sin(3.0 * t), -0.25, -1.0 + 0.1 * (t - 100.0))
+
+    motion = {"acc_m_s2": acc, "gyro_rad_s": gyro, "temp_c": 30.0}
+    cfg = {"rate_hz": 1000, "dlpf_hz": 184, "accel_fs_g": 8, "gyro_fs_dps": 500}
+    _, dev, clock = rig(part, fake=motion, **cfg)
+    dev.open()
+    # half an LSB of quantisation and at most 1 ms of change since the sample
+    acc_tol = 0.5 * G / 4096 + 2.0e-3 + 1e-12  # 4096 LSB/g at +-8 g; |d/dt| <= 2 m/s^3
+    gyro_tol = 0.5 * math.radians(1 / 65.5) + 1.5e-3 + 1e-12  # 65.5 LSB/(deg/s); <= 1.5 rad/s^2
+    for _ in range(40):
+        clock.sleep(0.0137)
+        r = dev.read()
+        np.testing.assert_allclose(r.acc_m_s2, acc(clock()), rtol=0, atol=acc_tol)
+        np.testing.assert_allclose(r.gyro_rad_s, gyro(clock()), rtol=0, atol=gyro_tol)
+        assert r.temp_c == pytest.approx(30.0, abs=0.5 / 333.87)
+        assert r.t == pytest.approx(run_time(clock), abs=1e-9)
+
+
 def test_burst_time_is_the_run_clock_at_the_read() -> None:
     _, dev, clock = rig(fake={"noise": True})
     dev.open()
@@ -210,7 +248,10 @@ def test_burst_time_is_the_run_clock_at_the_read() -> None:
 # --- FIFO -----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("part", "rdwr"), [("MPU-9250", True), ("MPU-6050", False)])
+@pytest.mark.parametrize(
+    ("part", "rdwr"),
+    [("MPU-9250", True), ("MPU-6500", True), ("MPU-6500", False), ("MPU-6050", False)],
+)
 def test_fifo_samples_are_exactly_one_period_apart_across_reads(part: str, rdwr: bool) -> None:
     def gyro(t: float) -> tuple[float, float, float]:
         return (0.0, 0.1 * math.sin(t), 0.2 + 0.01 * (t - 100.0))
@@ -234,12 +275,13 @@ def test_fifo_samples_are_exactly_one_period_apart_across_reads(part: str, rdwr:
         assert {n for reg, n in fake.block_reads if reg == regs.FIFO_R_W} <= {12, 24}
 
 
-def test_fifo_overflow_is_detected_counted_and_recovered() -> None:
-    _, dev, clock = rig(fake={"noise": True}, rate_hz=1000, dlpf_hz=184, use_fifo=True)
+@pytest.mark.parametrize("part", PARTS)
+def test_fifo_overflow_is_detected_counted_and_recovered(part: str) -> None:
+    _, dev, clock = rig(part, fake={"noise": True}, rate_hz=1000, dlpf_hz=184, use_fifo=True)
     dev.open()
     first = poll(dev, clock, 1, 0.01)
     assert len(first) == 10
-    clock.sleep(0.2)  # 200 frames > 42 in 512 bytes
+    clock.sleep(0.2)  # 200 frames > 42 in 512 bytes (6050: 85 in 1024)
     assert dev.read_fifo() == []
     assert dev.counts["fifo_overflows"] == 1
     assert dev.counts["fifo_lost"] == pytest.approx(200, abs=2)
@@ -249,20 +291,60 @@ def test_fifo_overflow_is_detected_counted_and_recovered() -> None:
     assert all(abs(s.acc_m_s2[2] - G) < 0.5 for s in after)  # aligned frames, not shifted bytes
 
 
-def test_fake_fifo_overflow_flag_and_count() -> None:
-    fake, dev, clock = rig("MPU-9250", rate_hz=1000, dlpf_hz=184, use_fifo=True)
+@pytest.mark.parametrize(
+    ("part", "count", "overflowed"),
+    [
+        ("MPU-9250", 512, True),  # PS-MPU-9250A-01 4.17: 512-byte FIFO
+        ("MPU-6500", 512, True),  # PS-MPU-6500A-01: 512-byte FIFO
+        ("MPU-6050", 600, False),  # PS-MPU-6000A-00: 1024-byte FIFO
+    ],
+)
+def test_fake_fifo_overflow_flag_and_count(part: str, count: int, overflowed: bool) -> None:
+    fake, dev, clock = rig(part, rate_hz=1000, dlpf_hz=184, use_fifo=True)
     dev.open()
     clock.sleep(0.05)  # 50 frames, 600 bytes
     hi, lo = fake.read_i2c_block_data(0x68, regs.FIFO_COUNTH, 2)
-    assert (hi << 8 | lo) == 512
-    assert fake.read_byte_data(0x68, regs.INT_STATUS) & 0x10
+    assert (hi << 8 | lo) == count
+    assert bool(fake.read_byte_data(0x68, regs.INT_STATUS) & 0x10) == overflowed
     assert not fake.read_byte_data(0x68, regs.INT_STATUS) & 0x10  # cleared by the read
-    fake6050, dev6050, clock6050 = rig("MPU-6050", rate_hz=1000, dlpf_hz=184, use_fifo=True)
-    dev6050.open()
-    clock6050.sleep(0.05)
-    hi, lo = fake6050.read_i2c_block_data(0x68, regs.FIFO_COUNTH, 2)
-    assert (hi << 8 | lo) == 600  # 1024-byte FIFO
-    assert len(poll(dev6050, clock6050, 1, 0.0)) == 50
+    if not overflowed:
+        assert len(poll(dev, clock, 1, 0.0)) == 50
+
+
+@pytest.mark.parametrize("part", ["MPU-9250", "MPU-6500"])
+def test_fake_fifo_mode_keeps_the_oldest_frames_when_full(part: str) -> None:
+    """CONFIG.FIFO_MODE 1 (RM-MPU-6500A-00 p. 13, RM-MPU-9250A-00 4.5): a full FIFO takes no more
+    writes, so its first frame is still the first sample; 0 (the driver's) drops the oldest."""
+
+    def gyro(t: float) -> tuple[float, float, float]:
+        return (0.0, 0.0, 0.01 * (t - 100.0))  # a ramp: each frame tells when it was sampled
+
+    fake, dev, clock = rig(part, fake={"gyro_rad_s": gyro}, rate_hz=1000, dlpf_hz=184)
+    dev.open()
+    fake.write_byte_data(0x68, regs.CONFIG, 0x40 | 1)  # FIFO_MODE 1, DLPF_CFG 1
+    t0 = clock()
+    fake.write_byte_data(0x68, regs.FIFO_EN, 0x78)
+    fake.write_byte_data(0x68, regs.USER_CTRL, 0x40)
+    clock.sleep(0.05)  # 50 frames, 600 bytes
+    hi, lo = fake.read_i2c_block_data(0x68, regs.FIFO_COUNTH, 2)
+    assert (hi << 8 | lo) == 512  # the oldest 42 2/3 frames (whether it flags FIFO_OFLOW: unsaid)
+    first = struct.unpack(">6h", bytes(fake.read_i2c_block_data(0x68, regs.FIFO_R_W, 12)))
+    assert first[5] == round(math.degrees(gyro(t0 + 1e-3)[2]) * 65.5)  # sample 1 at +-500 deg/s
+
+
+@pytest.mark.parametrize("part", PARTS)
+def test_the_magnetometer_is_never_touched(part: str) -> None:
+    """The 6500 has no AK8963 and the driver never reaches for the 9250's: no I2C master or
+    bypass register is written (RM-MPU-9250A-00 / RM-MPU-6500A-00: I2C_MST_CTRL..I2C_SLV4_DI
+    0x24-0x35, INT_PIN_CFG 0x37, I2C_SLV0_DO..I2C_MST_DELAY_CTRL 0x63-0x67, USER_CTRL
+    I2C_MST_EN), and every transfer goes to the part's own address (the fake NACKs others)."""
+    fake, dev, clock = rig(part, rate_hz=200, use_fifo=True)
+    dev.open()
+    poll(dev, clock, 5, 0.02)
+    dev.read()
+    written = {reg for _, reg, _ in fake.writes}
+    assert not written & {*range(0x24, 0x36), 0x37, *range(0x63, 0x68)}
+    assert not any(v & 0x20 for _, reg, v in fake.writes if reg == regs.USER_CTRL)
 
 
 @pytest.mark.parametrize("scale", [1.01, 0.99])
@@ -349,14 +431,15 @@ def test_hardware_error_after_too_many_failed_reinits() -> None:
     assert dev.counts["reinits"] == 3
 
 
-def test_whoami_changing_reinitialises_as_the_new_part() -> None:
+@pytest.mark.parametrize(("whoami", "name"), [(0x73, "MPU-9255"), (0x70, "MPU-6500")])
+def test_whoami_changing_reinitialises_as_the_new_part(whoami: int, name: str) -> None:
     fake, dev, clock = rig(fake={"noise": True})
     dev.open()
-    fake.set_whoami(0x73)
+    fake.set_whoami(whoami)
     clock.sleep(1.5)  # past the WHO_AM_I check period
     dev.read()
     assert dev.counts["whoami_changes"] == 4 and dev.counts["reinits"] == 1
-    assert dev.part is not None and dev.part.name == "MPU-9255"
+    assert dev.part is not None and dev.part.name == name
 
 
 def test_whoami_changing_to_garbage_ends_in_hardware_error() -> None:
@@ -395,8 +478,9 @@ def test_burst_source_yields_raw_imu_at_the_rate() -> None:
     assert all(r.temp_c == pytest.approx(25.0, abs=0.01) for r in raws)
 
 
-def test_fifo_source_and_its_stop_callback() -> None:
-    _, dev, clock = rig(fake={"noise": True}, rate_hz=1000, dlpf_hz=184, use_fifo=True)
+@pytest.mark.parametrize("part", ["MPU-9250", "MPU-6500"])
+def test_fifo_source_and_its_stop_callback(part: str) -> None:
+    _, dev, clock = rig(part, fake={"noise": True}, rate_hz=1000, dlpf_hz=184, use_fifo=True)
     calls = []
 
     def stopped(dt: float) -> bool:

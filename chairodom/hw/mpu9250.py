@@ -1,17 +1,20 @@
-"""MPU-9250 / MPU-9255 / MPU-6050 on I2C: configure, read by burst or FIFO, recover from faults.
+"""MPU-9250 / -9255 / -6500 / -6050 on I2C: configure, read by burst or FIFO, recover from faults.
 
 Datasheets (InvenSense; addresses and fields in :mod:`chairodom.hw.mpu9250_regs`):
 RM-MPU-9250A-00 rev 1.4 sections 3 (map, reset values), 4.4 (SMPLRT_DIV), 4.5 (CONFIG, DLPF
 table), 4.6-4.8 (GYRO_CONFIG, ACCEL_CONFIG, ACCEL_CONFIG2), 4.23 (temperature), 4.36-4.37
 (FIFO_COUNT, FIFO_R_W: overflow drops the oldest bytes); PS-MPU-9250A-01 rev 1.0 tables 1-2
 (sensitivities), 3.4.2 (temperature sensor, start-up time), 4.15 (gyro clock +-1 %), 4.17
-(512-byte FIFO); RM-MPU-6000A-00 rev 4.2 sections 3 and 4.18 (6050 reset value, temperature).
+(512-byte FIFO); RM-MPU-6500A-00 rev 2.1 and PS-MPU-6500A-01 rev 1.3 (the 6500, configured as
+the 9250: same registers, scales and FIFO; WHO_AM_I 0x70); RM-MPU-6000A-00 rev 4.2 sections 3
+and 4.18 (6050 reset value, temperature). The 9250's AK8963 magnetometer is never used, so the
+6500, which has none, needs nothing of its own.
 
 Scaling, with S the datasheet's sensitivity for the configured full scale::
 
     a = g raw / S_a          S_a = 16384, 8192, 4096, 2048 LSB/g      (+-2, 4, 8, 16 g)
     w = (pi/180) raw / S_w   S_w = 131, 65.5, 32.8, 16.4 LSB/(deg/s)  (+-250 ... 2000 deg/s)
-    T = raw / S_T + T_0      9250/9255: S_T = 333.87 LSB/degC, T_0 = 21; 6050: 340, 36.53
+    T = raw / S_T + T_0      9250/9255/6500: S_T = 333.87 LSB/degC, T_0 = 21; 6050: 340, 36.53
     ODR = 1 kHz / (1 + SMPLRT_DIV)   (DLPF_CFG 1..6)
 
 Time stamps are on the run clock, ``t = wall_0 + (m - m_0)``, ``m`` the host's monotonic
@@ -53,6 +56,8 @@ _MIN_BASELINE = 200  # frames before the FIFO period is learnt (error <= 1/200)
 _LATE_POLLS = 5  # polls in a row behind the prediction before re-anchoring
 _BLOCK = 32 // FRAME * FRAME  # FIFO bytes per read_i2c_block_data (smbus2 reads <= 32)
 _RATE = regs.INTERNAL_RATE_HZ
+_KNOWN = [f"{who:#04x} ({part.name})" for who, part in regs.PARTS.items()]
+_EXPECTED = ", ".join(_KNOWN[:-1]) + " or " + _KNOWN[-1]  # every part the table accepts
 
 
 @dataclass(frozen=True)
@@ -167,10 +172,7 @@ class Mpu9250:
         who = bus.read_byte_data(a, regs.WHO_AM_I)
         part = regs.PARTS.get(who)
         if part is None:
-            raise HardwareError(
-                f"{self._where}: WHO_AM_I reads {who:#04x}, expected 0x71 "
-                "(MPU-9250), 0x73 (MPU-9255) or 0x68 (MPU-6050)"
-            )
+            raise HardwareError(f"{self._where}: WHO_AM_I reads {who:#04x}, expected {_EXPECTED}")
         bus.write_byte_data(a, regs.PWR_MGMT_1, regs.H_RESET)
         self.sleep(regs.RESET_WAIT_S)
         for _ in range(10):  # then the bit should have cleared itself

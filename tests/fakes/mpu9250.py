@@ -1,15 +1,17 @@
-"""A register-level fake of the MPU-9250 / MPU-9255 / MPU-6050 on I2C, for the driver's tests.
+"""A register-level fake of the MPU-9250 / -9255 / -6500 / -6050 on I2C, for the driver's tests.
 
 It keeps the 128-register file and behaves as the register maps say where the driver relies
-on it (RM-MPU-9250A-00 rev 1.4, RM-MPU-6000A-00 rev 4.2): WHO_AM_I per part; H_RESET restores
-the reset values (PWR_MGMT_1 0x01 on the 9250/9255; 0x40, asleep, on the 6050) and the part
-NACKs for ``reset_busy_s``; SMPLRT_DIV, DLPF_CFG, FCHOICE_B and the full scales change what it
-produces; the sensor registers hold the latest sample of a programmable true motion (specific
-force in m/s^2, rate in rad/s, temperature), quantised by the configured full scales, with
-optional datasheet-sized noise; the FIFO fills at the ODR when USER_CTRL.FIFO_EN and FIFO_EN
-say so, in register order, drops its oldest bytes past 512 (6050: 1024) bytes and sets
-INT_STATUS.FIFO_OFLOW_INT (cleared by reading); reading FIFO_COUNTH latches the count. Block
-reads auto-increment the address, except at FIFO_R_W, which keeps popping bytes.
+on it (RM-MPU-9250A-00 rev 1.4, RM-MPU-6500A-00 rev 2.1, RM-MPU-6000A-00 rev 4.2): WHO_AM_I per
+part (0x71, 0x73, 0x70, 0x68); H_RESET restores the reset values (PWR_MGMT_1 0x01 on the
+9250/9255/6500; 0x40, asleep, on the 6050) and the part NACKs for ``reset_busy_s``; SMPLRT_DIV,
+DLPF_CFG, FCHOICE_B and the full scales change what it produces; the sensor registers hold the
+latest sample of a programmable true motion (specific force in m/s^2, rate in rad/s,
+temperature), quantised by the configured full scales, with optional datasheet-sized noise;
+the FIFO fills at the ODR when USER_CTRL.FIFO_EN and FIFO_EN say so, in register order, drops
+its oldest bytes past 512 (6050: 1024) bytes (9250/6500 with CONFIG.FIFO_MODE: the newest ones)
+and sets INT_STATUS.FIFO_OFLOW_INT (cleared by reading); reading FIFO_COUNTH latches the count
+(13 bits on the 9250/6500). Block reads auto-increment the address, except at FIFO_R_W, which
+keeps popping bytes. The 6500 is the 9250 without the AK8963, which the fake never modelled.
 
 Time comes from an injectable clock (:class:`VirtualClock` by default): samples ``j >= 1`` of
 a configuration exist at ``t_config + j / ODR``, ODR scaled by ``clock_scale`` (the part's own
@@ -38,10 +40,10 @@ from chairodom.hw import mpu9250_regs as regs
 __all__ = ["PART_WHOAMI", "FakeMpu9250", "VirtualClock", "as_signal"]
 
 Signal = Callable[[float], Sequence[float]]
-PART_WHOAMI = {"MPU-9250": 0x71, "MPU-9255": 0x73, "MPU-6050": 0x68}
+PART_WHOAMI = {"MPU-9250": 0x71, "MPU-9255": 0x73, "MPU-6500": 0x70, "MPU-6050": 0x68}
 GYRO_LSB = tuple(regs.GYRO_LSB_PER_DPS.values())  # by GYRO_FS_SEL
 ACCEL_LSB = tuple(regs.ACCEL_LSB_PER_G.values())  # by ACCEL_FS_SEL
-GYRO_NOISE_DPS = 0.1  # PS-MPU-9250A-01 table 1: total RMS noise, DLPF 92 Hz
+GYRO_NOISE_DPS = 0.1  # PS-MPU-9250A-01 table 1 (PS-MPU-6500A-01 p. 7): RMS noise, DLPF 92 Hz
 ACCEL_NOISE_G = 0.008  # table 2: 8 mg-rms
 _READ_ONLY = {*range(regs.INT_STATUS, 0x61), regs.FIFO_COUNTH, regs.FIFO_COUNTH + 1, regs.WHO_AM_I}
 _DATA = range(regs.ACCEL_XOUT_H, regs.GYRO_XOUT_H + 6)
