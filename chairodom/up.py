@@ -7,21 +7,32 @@ it sends them one start time on ``control/start``. A finite run (a replay, or a 
 chair driving a fixed number of laps) ends when the sources are done and the
 fusion has drained, and fails if any of them dies; a live one runs until
 Ctrl-C/SIGTERM, and a service that dies is restarted (a few times, with
-back-off). On the way out
-every child gets SIGTERM, then SIGKILL if it does not go within 5 s.
+back-off). On the way out every child gets SIGTERM, then SIGKILL if it does not
+go within 5 s; the router goes last.
+
+Each child's stderr comes through a pipe and is copied on to ours line by line,
+unchanged; its last lines are kept, so that whenever a child fails (it exits while
+the services come up, it never comes up, it dies in a finite run, it is given up
+on) the one line that says so names it, its exit status and what it last said.
 """
 
 from __future__ import annotations
 
 import logging
+import re
+import signal
 import subprocess
 import sys
+import threading
 import time
-from dataclasses import dataclass, field
+from collections import deque
+from contextlib import ExitStack
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import IO
 
 from chairodom.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag, open_session
-from chairodom.common.errors import ChairodomError
+from chairodom.common.errors import ChairodomError, ConfigError
 from chairodom.common.messages import StartSignal, encode
 from chairodom.services.fusion.service import imu_service_name
 from chairodom.sources import parse_source
@@ -51,6 +62,9 @@ class UpOptions:
     secure: Path | None = None  # a `chairodom secure init` directory: TLS, users, ACL
     state: Path | None = None  # the fusion's checkpoint: a restarted fusion resumes from it
     extra_args: dict[str, list[str]] = field(default_factory=dict)  # per service, for tests
+    # How long to wait for the services' liveliness tokens (None: 30 s for the fusion and
+    # recorder, then 60 s for the sources, which load their data first); for tests.
+    alive_timeout_s: float | None = None
 
     def bus_keys(self):  # type: ignore[no-untyped-def]
         from chairodom.bus import Keys
@@ -64,6 +78,87 @@ class UpResult:
     start_at: float | None  # the sources' shared start (wall clock), once known
 
 
+# A log record at WARNING or above: "%(asctime)s %(name)s %(levelname)s %(message)s" of
+# our processes, and Zenoh's own "<RFC 3339 time> WARN ThreadId(..) target: message".
+_RECORD = re.compile(
+    r"^\d{4}-\d\d-\d\d[ T]\d\d:\d\d:\d\d(?:[.,]\d+)?(?:Z|[+-]\d\d:?\d\d)?\s+"
+    r"((?:\S+\s+)?(?:WARNING|WARN|ERROR|CRITICAL)\b.*)$"
+)
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+# The CLI's last word ("chairodom: error: ..."), or argparse's of a subcommand's options.
+_ERROR = re.compile(r"^chairodom(?: [\w-]+)?: error:\s*")
+_LONGEST = 1000  # characters of a line kept for a message
+
+
+class _Tail:
+    """What a child last said on stderr: its last few non-empty lines, and the last of
+    them that says what went wrong (see :meth:`reason`)."""
+
+    def __init__(self, keep: int = 10) -> None:
+        self.lines: deque[str] = deque(maxlen=keep)
+        self.error: str | None = None  # the last "chairodom: error: ..." (the CLI's last word)
+        self.warning: str | None = None  # the last log record at WARNING+, or uncaught exception
+        self._traceback = False
+        self._lock = threading.Lock()
+
+    def add(self, raw: bytes) -> None:
+        text = _ANSI.sub("", raw.decode("utf-8", "replace")).rstrip()
+        line = text.strip()
+        if not line:
+            return
+        if len(line) > _LONGEST:
+            line = line[: _LONGEST - 3] + "..."
+        with self._lock:
+            self.lines.append(line)
+            if m := _ERROR.match(line):
+                self.error = line[m.end() :]
+            elif m := _RECORD.match(line):
+                self.warning = m.group(1)  # without the time stamp
+            elif line.startswith("Traceback (most recent call last):"):
+                self._traceback = True
+            elif self._traceback and not text[:1].isspace():
+                self.warning, self._traceback = line, False  # "ValueError: ..."
+
+    def reason(self) -> str | None:
+        """The last "chairodom: error:" line (prefix stripped), else the last log record at
+        WARNING or above (or an uncaught exception), else the last line; None: silence."""
+        with self._lock:
+            return self.error or self.warning or (self.lines[-1] if self.lines else None)
+
+
+_OUT_LOCK = threading.Lock()  # one child's line at a time on our stderr
+
+
+def _copy_stderr(pipe: IO[bytes], tail: _Tail) -> None:
+    """Copy a child's stderr on to ours as it comes, line by line and unchanged, keeping
+    its tail; drain the pipe to its end even if our stderr fails (never block the child)."""
+    with pipe:
+        for raw in iter(lambda: pipe.readline(65536), b""):
+            try:
+                with _OUT_LOCK:
+                    out = getattr(sys.stderr, "buffer", None)
+                    if out is not None:
+                        sys.stderr.flush()
+                        out.write(raw)
+                        out.flush()
+                    else:  # a text-only stand-in (a test's capture)
+                        sys.stderr.write(raw.decode("utf-8", "replace"))
+                        sys.stderr.flush()
+            except (OSError, ValueError, AttributeError):  # closed, or no stderr at all
+                pass
+            tail.add(raw)
+
+
+def _status(code: int, many: bool = False) -> str:
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        return f"{'were' if many else 'was'} killed by {name}"
+    return f"exited with {code}"
+
+
 @dataclass
 class _Child:
     name: str
@@ -71,21 +166,62 @@ class _Child:
     proc: subprocess.Popen[bytes]
     restarts: int = 0
     finished: bool = False  # exited 0 at the end of a finite run
+    tail: _Tail = field(default_factory=_Tail)
+    reader: threading.Thread | None = None
+
+    def said(self, wait_s: float = 1.0) -> str:
+        """What it last said that matters, once it has exited: its stderr read to the end."""
+        if self.reader is not None and self.proc.poll() is not None:
+            self.reader.join(wait_s)
+        return self.tail.reason() or "nothing on stderr"
+
+    def failed(self, when: str) -> str:
+        """One line: its name, exit status, ``when`` and what it last said."""
+        return f"{self.name} {_status(self.proc.returncode)}{when}: {self.said()}"
 
 
 class _Supervisor:
     def __init__(self, verbose: bool) -> None:
         self.children: dict[str, _Child] = {}
         self.verbose = verbose
+        self._readers: list[threading.Thread] = []
 
     def start(self, name: str, args: list[str]) -> None:
         cmd = [sys.executable, "-m", "chairodom", *args]
         if self.verbose:
             cmd.insert(3, "--verbose")
         old = self.children.get(name)
-        proc = subprocess.Popen(cmd)
-        self.children[name] = _Child(name, args, proc, old.restarts + 1 if old else 0)
+        proc = subprocess.Popen(cmd, stderr=subprocess.PIPE)
+        child = _Child(name, args, proc, old.restarts + 1 if old else 0)
+        assert proc.stderr is not None
+        child.reader = threading.Thread(
+            target=_copy_stderr, args=(proc.stderr, child.tail), name=f"stderr-{name}", daemon=True
+        )
+        child.reader.start()
+        self._readers.append(child.reader)
+        self.children[name] = child
         log.info("started %s (pid %d)", name, proc.pid)
+
+    def exited(self) -> list[_Child]:
+        return [c for c in self.children.values() if c.proc.poll() is not None]
+
+    def check_running(self, grace_s: float = 0.5) -> None:
+        """Raise if a child has exited while the services come up. Others that exit within
+        ``grace_s`` (a bad dataset fails both sources) are named in the same line."""
+        if not self.exited():
+            return
+        time.sleep(grace_s)
+        groups: dict[tuple[int, str], list[str]] = {}
+        for c in self.exited():
+            groups.setdefault((c.proc.returncode, c.said()), []).append(c.name)
+        parts = []
+        for (code, said), names in groups.items():
+            many = len(names) > 1
+            who = ", ".join(names[:-1]) + " and " + names[-1] if many else names[0]
+            parts.append(
+                f"{who} {_status(code, many)} before {'they' if many else 'it'} came up: {said}"
+            )
+        raise ChairodomError("; ".join(parts))
 
     def stop(self, names: list[str], timeout_s: float = 5.0) -> None:
         for n in names:
@@ -104,25 +240,56 @@ class _Supervisor:
                 c.proc.kill()
                 c.proc.wait()
 
-
-def _wait_alive(bus: BusOptions, services: list[str], stop: StopFlag, timeout_s: float) -> None:
-    """Block until each service's liveliness token is on the bus."""
-    keys = bus.keys
-    with open_session(bus) as session:
+    def drain(self, timeout_s: float = 2.0) -> None:
+        """Wait until what the (stopped) children wrote is copied, so our last word is last."""
         deadline = time.monotonic() + timeout_s
+        for t in self._readers:
+            t.join(max(0.0, deadline - time.monotonic()))
+
+
+def _wait_alive(
+    bus: BusOptions, sup: _Supervisor, services: list[str], stop: StopFlag, timeout_s: float
+) -> None:
+    """Block until each service's liveliness token is on the bus; fail at once if a child
+    exits meanwhile, and after ``timeout_s`` naming the missing ones and their last lines."""
+    keys = bus.keys
+    deadline = time.monotonic() + timeout_s
+    quick = replace(bus, connect_timeout_ms=1000)  # check the children while the router starts
+    unreachable: ConfigError | None = None
+    with ExitStack() as stack:
+        session = None
         while not stop:
-            alive = {
-                str(r.ok.key_expr).rsplit("/", 1)[-1]
-                for r in session.liveliness().get(keys.health("*"), timeout=1.0)
-                if r.ok
-            }
-            if all(s in alive for s in services):
-                return
+            sup.check_running()
+            if session is None:
+                try:
+                    session = stack.enter_context(open_session(quick))
+                except ConfigError as err:
+                    unreachable = err
+            alive: set[str] = set()
+            if session is not None:
+                alive = {
+                    str(r.ok.key_expr).rsplit("/", 1)[-1]
+                    for r in session.liveliness().get(keys.health("*"), timeout=1.0)
+                    if r.ok
+                }
+                if all(s in alive for s in services):
+                    return
             if time.monotonic() > deadline:
+                sup.check_running(grace_s=0.0)
+                missing = [s for s in services if s not in alive]
+                why = f"; cannot reach the router: {unreachable}" if session is None else ""
                 raise ChairodomError(
-                    f"services not up after {timeout_s:.0f} s: {sorted(set(services) - alive)}"
+                    f"services not up after {timeout_s:.0f} s: "
+                    + ", ".join(_running(sup, s) for s in missing)
+                    + why
                 )
             stop.wait(0.2)
+
+
+def _running(sup: _Supervisor, name: str) -> str:
+    c = sup.children.get(name)
+    said = c.tail.reason() if c else None
+    return f"{name} (running; last line: {said})" if said else f"{name} (running; no output)"
 
 
 def _send_start(bus: BusOptions, at: float) -> None:
@@ -149,6 +316,7 @@ def run_up(o: UpOptions) -> UpResult:
     x = o.extra_args
     order: list[str] = []
     start_at = None
+    failure: str | None = None  # why a run that had started failed
     try:
         if not o.connect:
             where = ["--config", str(o.secure / "router.json5")] if o.secure else []
@@ -165,7 +333,9 @@ def run_up(o: UpOptions) -> UpResult:
         if o.record:
             sup.start("recorder", ["record", str(o.record), *common])
             order.append("recorder")
-        _wait_alive(bus, [n for n in order if n != "router"], stop, timeout_s=30.0)
+        wait_s = o.alive_timeout_s
+        up_first = [n for n in order if n != "router"]
+        _wait_alive(bus, sup, up_first, stop, timeout_s=wait_s or 30.0)
         src = ["--source", o.source, "--speed", repr(o.speed), "--start-at", "wait"]
         sim = ["--sim-route", o.sim_route, "--sim-seed", str(o.sim_seed)]
         laps = ["--laps", str(o.laps)] if o.laps is not None else []
@@ -203,12 +373,19 @@ def run_up(o: UpOptions) -> UpResult:
         )
         order += sources
         # The sources have loaded their data once their tokens are up: start them together.
-        _wait_alive(bus, sources, stop, timeout_s=60.0)
+        _wait_alive(bus, sup, sources, stop, timeout_s=wait_s or 60.0)
         start_at = time.time() + o.startup_s
         _send_start(bus, start_at)
-        return UpResult(_supervise(sup, finite, stop, [*sources, "fusion"]), start_at)
+        code, failure = _supervise(sup, finite, stop, [*sources, "fusion"])
+        return UpResult(code, start_at)
     finally:
-        sup.stop(list(reversed(order)))
+        # The router last: a service still connecting (zenoh.open does not see SIGTERM)
+        # gets through and then sees its stop flag; without the router it would hang.
+        sup.stop([n for n in reversed(order) if n != "router"])
+        sup.stop(["router"])
+        sup.drain()
+        if failure:  # after the children's last words, so that it is the final line
+            log.error("%s", failure)
 
 
 def _imus_of(run_dir: Path | None) -> list[str]:
@@ -217,8 +394,11 @@ def _imus_of(run_dir: Path | None) -> list[str]:
     return ["0", *(i for i in more if i and i != "0")]
 
 
-def _supervise(sup: _Supervisor, finite: bool, stop: StopFlag, ends: list[str]) -> int:
-    """Watch the children until a finite run completes, a signal comes, or a child gives up."""
+def _supervise(
+    sup: _Supervisor, finite: bool, stop: StopFlag, ends: list[str]
+) -> tuple[int, str | None]:
+    """Watch the children until a finite run completes, a signal comes, or a child gives
+    up: the exit status, and the line that says why it failed."""
     while not stop.wait(0.2):
         for c in list(sup.children.values()):
             code = c.proc.poll()
@@ -230,14 +410,12 @@ def _supervise(sup: _Supervisor, finite: bool, stop: StopFlag, ends: list[str]) 
                 continue
             if finite:
                 # Messages of a finite run are gone once published: a restart cannot redo it.
-                log.error("%s exited with %d: the run is incomplete", c.name, code)
-                return 1
+                return 1, c.failed(" during the run, which is incomplete")
             if c.restarts >= MAX_RESTARTS:
-                log.error("%s exited (%d) %d times: giving up", c.name, code, c.restarts + 1)
-                return 1
-            log.warning("%s exited with %d: restarting", c.name, code)
+                return 1, c.failed(f", {c.restarts + 1} times: giving up")
+            log.warning("%s", c.failed(": restarting"))
             time.sleep(min(2.0, 0.25 * 2**c.restarts))
             sup.start(c.name, c.args)
         if finite and all(sup.children[n].finished for n in ends):
-            return 0
-    return 0
+            return 0, None
+    return 0, None
