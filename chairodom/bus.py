@@ -253,6 +253,7 @@ class Health:
         last_error: str = "",
         force: bool = False,
         rate_keys: tuple[str, ...] = ("received", "published"),
+        note: str = "",
     ) -> None:
         """Publish the status at most once a period (or now, with ``force``)."""
         now = time.monotonic()
@@ -269,6 +270,7 @@ class Health:
                     rates_hz=rates,
                     counts=dict(counts),
                     last_error=last_error,
+                    note=note,
                 )
             )
         )

@@ -112,6 +112,26 @@ class TiltFilter:
         self._beta_x = float(self.beta[0])
         self._u_level = None
 
+    def turn_about_z(self, angle_rad: float) -> None:
+        """The base axes the samples come in turned by ``angle_rad`` about z (a refined
+        mounting yaw): every vector kept in them, and the covariance, turns with them."""
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+
+        def rot(v: Vec3 | list[float]) -> list[float]:
+            return [c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]]
+
+        if self.u is not None:
+            self.u = tuple(rot(self.u))  # type: ignore[assignment]
+        self.beta = np.array(rot(self.beta.tolist()))
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        T = np.zeros((6, 6))
+        T[:3, :3] = T[3:, 3:] = Rz
+        self.P = T @ self.P @ T.T
+        self._m, self._um, self._theta = rot(self._m), rot(self._um), rot(self._theta)
+        self._level = _levelling(self.beta)
+        self._beta_x = float(self.beta[0])
+        self._u_level = None
+
     def start(self, f: Vec3) -> Vec3:
         """First sample: the up direction is the specific force's."""
         n = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])

@@ -30,7 +30,10 @@ comes from the gyro by construction:
 
 with ``F = df/dx`` and a process noise ``Q`` from the gyro's measured noise
 (yaw), an acceleration random walk (v), a small lateral skid (x, y) and the
-bias random walks.
+bias random walks. While the IMU's forward axis is not known yet (its
+mounting yaw still being learnt) there is no acceleration input: ``a = 0``,
+``b_a`` stays out of the model, and the speed's random walk is the chair's
+own acceleration (``speed_rw_no_accel_m_s_sqrt_s``): the wheels carry it.
 
 The wheels measure the *travel*, ``z = d_w`` (counts are exact; a speed is
 a travel over a jittered time stamp, and averaging those is biased), taken
@@ -82,7 +85,8 @@ N_STATE = len(S)
 # Plain-int aliases for the hot loops (numpy indexes an IntEnum at half the speed).
 X, Y, YAW, V, D, BG, BA, KG, KD = (int(m) for m in S)
 # The Jacobian's entries off the unit diagonal and the process noise's diagonal, as
-# indices into the flattened matrices (one numpy call sets them all).
+# indices into the flattened matrices (one numpy call sets them all); _F_BA: the
+# positions in that list of the columns of b_a.
 _F_AT = np.array(
     [r * N_STATE + c for r, c in (
         *((X, j) for j in (YAW, V, BG, BA, KG, KD)),
@@ -90,6 +94,7 @@ _F_AT = np.array(
         (YAW, BG), (YAW, KG), (V, BA), (D, V), (D, BA),
     )]
 )  # fmt: skip
+_F_BA = (3, 9, 14, 16)
 _Q_BIAS = np.array([i * (N_STATE + 1) for i in (BG, BA, KG, KD)])
 _Q_ALL = np.array([i * (N_STATE + 1) for i in (X, Y, YAW, V, BG, BA, KG, KD)])
 
@@ -100,6 +105,7 @@ class EkfNoise:
 
     gyro_noise_rad_s: float = 0.002  # per-sample heading-rate noise (the calibration's)
     speed_rw_m_s_sqrt_s: float = 0.3  # accel noise + unmodelled tilt leak and bumps
+    speed_rw_no_accel_m_s_sqrt_s: float = 1.0  # no accelerometer: the chair's own acceleration
     pos_rw_m_sqrt_s: float = 0.005  # lateral skid the model does not have
     gyro_bias_rw_rad_s_sqrt_s: float = 2e-5
     acc_bias_rw_m_s2_sqrt_s: float = 0.02
@@ -148,15 +154,15 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
 
     # -- prediction ------------------------------------------------------------------
     def predict_x(
-        self, u: tuple[float, float, float, float, bool] = (0.0, 0.0, 0.0, 1.0, False)
+        self, u: tuple[float, float, float, float, bool, bool] = (0.0, 0.0, 0.0, 1.0, False, True)
     ) -> None:
-        dt, w_m, a_m, c_p, hold = u
+        dt, w_m, a_m, c_p, hold, accel = u
         if hold:
             return  # at rest the pose and speed do not move
         x = self.x
         _, _, yaw, v, _, bg, ba, kg, kd = x[:, 0].tolist()
         w = (w_m - bg) * (1.0 + kg)
-        a = a_m - ba
+        a = a_m - ba if accel else 0.0
         s = (v + 0.5 * a * dt) * dt
         ym = yaw + 0.5 * w * dt
         x[X, 0] += s * (1.0 + kd) * c_p * math.cos(ym)
@@ -166,11 +172,18 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         x[D, 0] += s
 
     def propagate(
-        self, dt: float, w_m: float, a_m: float, c_p: float = 1.0, hold: bool = False
+        self,
+        dt: float,
+        w_m: float,
+        a_m: float,
+        c_p: float = 1.0,
+        hold: bool = False,
+        accel: bool = True,
     ) -> None:
         """Predict over ``dt`` (s) with heading rate ``w_m`` (rad/s), forward linear
         acceleration ``a_m`` (m/s^2) and ``c_p = cos(pitch)``; ``hold``: the chair is
-        known still, only the biases wander."""
+        known still, only the biases wander; ``accel=False``: no forward acceleration is
+        measured (``a_m`` ignored)."""
         n = self.noise
         q_bias = [
             n.gyro_bias_rw_rad_s_sqrt_s**2 * dt,
@@ -184,7 +197,7 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
             Q.reshape(-1)[_Q_BIAS] = q_bias
         else:
             _, _, yaw, v, _, bg, ba, kg, kd = self.x[:, 0].tolist()
-            a = a_m - ba
+            a = a_m - ba if accel else 0.0
             s = (v + 0.5 * a * dt) * dt
             wr = w_m - bg  # the rate before the scale correction
             ym = yaw + 0.5 * wr * (1.0 + kg) * dt
@@ -193,27 +206,32 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
             k = 1.0 + kd
             g = 0.5 * dt * (1.0 + kg) * k
             self.F = F = self._F_move
-            F.reshape(-1)[_F_AT] = [  # every entry off the unit diagonal, in _F_AT's order
+            entries = [  # every entry off the unit diagonal, in _F_AT's order
                 -sn * s * k, c * dt * k, sn * s * g, -c * hdt2 * k, -sn * s * 0.5 * dt * wr * k,
                 c * s,
                 c * s * k, sn * dt * k, -c * s * g, -sn * hdt2 * k, c * s * 0.5 * dt * wr * k,
                 sn * s,
                 -dt * (1.0 + kg), wr * dt, -dt, dt, -hdt2,
             ]  # fmt: skip
+            if not accel:
+                for i in _F_BA:
+                    entries[i] = 0.0
+            F.reshape(-1)[_F_AT] = entries
             Q = self._Q_move
             q_xy = n.pos_rw_m_sqrt_s**2 * dt
+            q_v = n.speed_rw_m_s_sqrt_s if accel else n.speed_rw_no_accel_m_s_sqrt_s
             Q.reshape(-1)[_Q_ALL] = [
                 q_xy,
                 q_xy,
                 (n.gyro_noise_rad_s * dt) ** 2,
-                n.speed_rw_m_s_sqrt_s**2 * dt,
+                q_v**2 * dt,
                 *q_bias,
             ]
         self.Q = Q
-        self.predict(u=(dt, w_m, a_m, c_p, hold))
+        self.predict(u=(dt, w_m, a_m, c_p, hold, accel))
 
     def predict(
-        self, u: tuple[float, float, float, float, bool] = (0.0, 0.0, 0.0, 1.0, False)
+        self, u: tuple[float, float, float, float, bool, bool] = (0.0, 0.0, 0.0, 1.0, False, True)
     ) -> None:
         """filterpy's ``predict`` without its copies of the prior, which nothing here reads."""
         self.predict_x(u)

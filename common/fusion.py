@@ -25,7 +25,23 @@ Per IMU sample (trapezoid of this and the previous sample):
 Rest is decided by :class:`~chairodom.common.rest.StationaryDetector`; while
 stationary the EKF holds the pose and each wheel message becomes a
 zero-velocity update, which refines the gyro bias (the seed's "assume zero",
-done with the filter instead of a dead band).
+done with the filter instead of a dead band). The rest also gives the gyro's
+x and y biases, which carry the tilt: their mean rate at rest, averaged over
+up to ``xy_bias_tau_s`` of rest (a calibration's few seconds of rest, or a
+stored one from another power-up, leaves them off by a few mrad/s: carried
+for the tilt filter's 5 s, that is a 0.5 deg tilt, 0.1 m/s^2 of gravity in
+the forward acceleration).
+
+A self-calibrating IMU delivers samples as soon as its rest has given the
+up axis and the gyro bias, before its mounting yaw is known
+(``ImuSample.forward_known`` False): the heading needs only the up axis, so
+it is fused from then on. What needs the forward axis waits until the yaw
+is known (``forward_since``): the forward acceleration as the speed's input
+(the wheels alone carry the speed until then), the accelerometer's speed as
+slip evidence (the spin rule alone decides), and the tilt correction while
+the chair speeds up or brakes (until then it is made only while the wheels
+say the chair's own acceleration is small). When the mounting yaw in use
+changes (``ImuSample.mount_yaw_rad``), the tilt state turns with the axes.
 """
 
 from __future__ import annotations
@@ -69,6 +85,12 @@ class FusionConfig:
     wheel_model: WheelModelConfig = field(default_factory=WheelModelConfig)
     default_track_width_m: float = 0.6  # slip check's prior when the wheels do not say
     max_pose_lag_s: float = 1.0  # older absolute poses are stale and dropped
+    # Without the forward axis the tilt is corrected only while the wheels' acceleration is
+    # below this (the chair's own acceleration cannot be taken out along an unknown axis).
+    blind_tilt_max_acc_m_s2: float = 0.05
+    # A calibration's rest counts as this stream's when the first sample follows it within this.
+    fresh_rest_s: float = 2.0
+    xy_bias_tau_s: float = 60.0  # the x/y gyro biases: a mean over this much rest (s)
 
 
 def _finite(values: list[float] | tuple[float, ...], n: int) -> bool:
@@ -106,7 +128,10 @@ class FusionEngine:
         self._a_int = 0.0  # ... and the forward acceleration's
         self._w_dt = 0.0
         self._w_n = 0
-        self._rest_queue: deque[tuple[float, float, int]] = deque()
+        self._rest_queue: deque[tuple[float, float, int, float, float, float]] = deque()
+        self._wx_int = self._wy_int = 0.0  # x and y rates integrated since the last wheel message
+        self.bias_xy = [0.0, 0.0]  # the gyro's x and y biases left after the calibration (rad/s)
+        self._bias_xy_s = 0.0  # seconds of rest they are the mean of
         self._v_wheel: float | None = None
         self._a_wheel = 0.0
         self._t_wheel: float | None = None
@@ -122,6 +147,9 @@ class FusionEngine:
         self._yaw_wheels: float | None = None  # the wheel odometry's heading, last reading
         self._resumed_track = 0.0  # the track width learnt before a restart (m; 0: none)
         self._resume_t = math.inf  # the checkpoint's time, when resumed
+        self._frame_yaw: float | None = None  # mount yaw of the axes the state is kept in
+        self.forward = True  # the IMU's forward axis is known
+        self.forward_since: float | None = None  # since when (s; None: not yet)
         self.counts = {
             "imu": 0, "wheels": 0, "stale": 0, "gap": 0, "slip": 0, "gated": 0,
             "pose": 0, "pose_gated": 0, "bridged": 0, "wheels_only": 0,
@@ -134,13 +162,17 @@ class FusionEngine:
             self.counts["stale"] += 1
             return None
         self.counts["imu"] += 1
+        if s.mount_yaw_rad != self._frame_yaw or s.forward_known != self.forward:
+            self._frame(s, t)
         bg = self.ekf.x[S.BG, 0].item()
         bg_sigma = math.sqrt(self.ekf.P[S.BG, S.BG])
         self.stationary = self.rest.on_imu(t, w[0], w[1], w[2] - bg, *f, bg_sigma)
         gap = False
         if self.t is None:
             self._start(t)
-            self.tilt.start(f)
+            # Calibrated at a rest just before (the end of the first rest): up is exactly the
+            # rest's, base z, whereas this sample may already be the push that ended it.
+            self.tilt.start((0.0, 0.0, self.g) if self._cal_rest is not None else f)
             # Resumed: if the IMU samples since the checkpoint are lost (no history to
             # replay), the first wheel reading bridges the time; if not, the gyro has it.
             self._imu_gap = t - self._resume_t > self.cfg.max_imu_gap_s
@@ -153,6 +185,23 @@ class FusionEngine:
         self.t = self._t_imu = t
         self._prev = (w, f)
         return self._output(t, gap)
+
+    def _frame(self, s: ImuSample, t: float) -> None:
+        """The sample's axes: turn what is kept in the old ones; note the forward axis."""
+        if self._frame_yaw is not None and s.mount_yaw_rad != self._frame_yaw:
+            d = s.mount_yaw_rad - self._frame_yaw
+            self.tilt.turn_about_z(d)
+            c, sn = math.cos(d), math.sin(d)
+            bx, by = self.bias_xy
+            self.bias_xy = [c * bx - sn * by, sn * bx + c * by]
+            if self._prev is not None:
+                self._prev = tuple(
+                    (c * v[0] - sn * v[1], sn * v[0] + c * v[1], v[2]) for v in self._prev
+                )  # type: ignore[assignment]
+        self._frame_yaw = s.mount_yaw_rad
+        if s.forward_known and (not self.forward or self.forward_since is None):
+            self.forward_since = t
+        self.forward = s.forward_known
 
     @property
     def t_imu(self) -> float:
@@ -181,6 +230,9 @@ class FusionEngine:
             tilt_cov=tilt.P.ravel().tolist(),
             last_gyro_rad_s=last[0] if last else None,
             last_acc_m_s2=last[1] if last else None,
+            frame_mount_yaw_rad=self._frame_yaw,
+            gyro_bias_xy_rad_s=(self.bias_xy[0], self.bias_xy[1], self._bias_xy_s),
+            forward_known=self.forward,
         )
 
     def resume(self, cp: FusionCheckpoint) -> None:
@@ -220,17 +272,29 @@ class FusionEngine:
             self._start(cp.t)
             self.t = self._t_imu = cp.t
             self._prev = (g, f)  # type: ignore[assignment]
+            if cp.frame_mount_yaw_rad is not None and math.isfinite(cp.frame_mount_yaw_rad):
+                self._frame_yaw = cp.frame_mount_yaw_rad  # the axes they are kept in
+                self.forward = cp.forward_known
+                self.forward_since = cp.t if cp.forward_known else None
+            b = cp.gyro_bias_xy_rad_s
+            if b is not None and _finite(list(b), 3):
+                self.bias_xy, self._bias_xy_s = [b[0], b[1]], max(b[2], 0.0)
 
     def _start(self, t: float) -> None:
-        """First sample: choose the bias prior by whether the calibration is from this stream."""
-        if self._cal_rest is not None and t <= self._cal_rest[1]:
+        """First sample: choose the bias prior by whether the calibration is from this stream
+        (its rest just before: a self-calibration delivers its first sample a little after)."""
+        if self._cal_rest is not None and t <= self._cal_rest[1] + self.cfg.fresh_rest_s:
             self.ekf.P[S.BG, S.BG] = self._bias_sigma_fresh**2
         else:
             self._cal_rest = None
 
     def _predict(self, dt: float, w: Vec3, f: Vec3, bg: float) -> None:
         pw, pf = self._prev  # type: ignore[misc]
-        wm = (0.5 * (w[0] + pw[0]), 0.5 * (w[1] + pw[1]), 0.5 * (w[2] + pw[2]))
+        wx, wy = 0.5 * (w[0] + pw[0]), 0.5 * (w[1] + pw[1])
+        self._wx_int += wx * dt
+        self._wy_int += wy * dt
+        bx, by = self.bias_xy
+        wm = (wx - bx, wy - by, 0.5 * (w[2] + pw[2]))
         fm = (0.5 * (f[0] + pf[0]), 0.5 * (f[1] + pf[1]), 0.5 * (f[2] + pf[2]))
         v = self.ekf.x[S.V, 0].item()
         wz = wm[2] - bg
@@ -239,13 +303,19 @@ class FusionEngine:
         # a tangential acceleration (an unknown lever arm) that would pass for tilt.
         self._calm_s = self._calm_s + dt if abs(wz) <= self.cfg.tilt_max_turn_rate_rad_s else 0.0
         if self._calm_s >= self.cfg.tilt_calm_s:
-            self.tilt.observe(dt, fm, self._a_wheel, v * wz)
+            if self.forward:
+                self.tilt.observe(dt, fm, self._a_wheel, v * wz)
+            elif abs(self._a_wheel) < self.cfg.blind_tilt_max_acc_m_s2:
+                self.tilt.observe(dt, fm, 0.0, 0.0)
         _, uy, uz = self.tilt.level_up()
         _, wy, wzl = self.tilt.level(wm)
         c2 = uy * uy + uz * uz  # cos^2(pitch)
         w_v = (wy * uy + wzl * uz) / c2  # heading rate, seed eq. 2.7
-        self._a_last = fm[0] - self.g * self.tilt.gravity_x()  # the accelerometer's own up
-        self.ekf.propagate(dt, w_v, self._a_last, math.sqrt(c2), hold=self.stationary)
+        # The accelerometer's own up; without the forward axis, no acceleration at all.
+        self._a_last = fm[0] - self.g * self.tilt.gravity_x() if self.forward else 0.0
+        self.ekf.propagate(
+            dt, w_v, self._a_last, math.sqrt(c2), hold=self.stationary, accel=self.forward
+        )
         self._w_int += w_v * dt
         self._a_int += self._a_last * dt
         self._psi += w_v * dt
@@ -278,7 +348,7 @@ class FusionEngine:
         else:
             self._rest_queue.clear()  # the last moments before motion were not rest after all
         self._slip_check(w, t_w)
-        self._w_int = self._a_int = self._w_dt = 0.0
+        self._w_int = self._a_int = self._w_dt = self._wx_int = self._wy_int = 0.0
         self._w_n = 0
         self._t_wheel = t_w
         return self._output(t_w, True) if imu_silent and self.t == t_w else None
@@ -304,7 +374,7 @@ class FusionEngine:
             step = WheelStep(missed + 0.5 * (d_l + d_r), False)
         else:
             dpsi = psi - prev - x[S.BG, 0].item() * w.dt
-            dv = self._a_int - x[S.BA, 0].item() * self._w_dt
+            dv = self._a_int - x[S.BA, 0].item() * self._w_dt if self.forward else None
             step = mon.push(t_w, w.dt, d_l, d_r, dpsi, x[S.V, 0].item(), dv)
         if step.slip:
             self._t_slip = t_w
@@ -360,12 +430,22 @@ class FusionEngine:
         calibration's own rest is skipped: its mean is the bias prior already.
         """
         if not (self._cal_rest and t_w <= self._cal_rest[1]):
-            w_bar = self._w_int / self._w_dt if self._w_dt > 0 else self._w_last
-            self._rest_queue.append((t_w, w_bar, self._w_n))
+            if self._w_dt > 0:
+                k = 1.0 / self._w_dt
+                w_bar, wx, wy = self._w_int * k, self._wx_int * k, self._wy_int * k
+            else:  # no IMU sample since the last reading: its rate holds
+                w_bar, wx, wy = self._w_last, 0.0, 0.0
+            self._rest_queue.append((t_w, w_bar, self._w_n, wx, wy, self._w_dt))
         q = self._rest_queue
         while q and q[0][0] <= t_w - self.cfg.rest_guard_s:
-            _, w_bar, n = q.popleft()
+            _, w_bar, n, wx, wy, dt = q.popleft()
             self.ekf.update_rest(w_bar, n)
+            if dt <= 0.0:
+                continue
+            self._bias_xy_s += dt
+            k = dt / min(self._bias_xy_s, self.cfg.xy_bias_tau_s)
+            self.bias_xy[0] += k * (wx - self.bias_xy[0])
+            self.bias_xy[1] += k * (wy - self.bias_xy[1])
 
     def wheel_model_summary(self) -> dict[str, float]:
         """What the wheels-against-gyro model has learnt (empty before any wheel reading)."""
@@ -423,4 +503,5 @@ class FusionEngine:
             slip=t - self._t_slip <= self.cfg.slip_hold_s,
             degraded=gap or not wheels_ok,
             track_width_m=self._track_width(),
+            forward_known=self.forward,
         )

@@ -34,6 +34,8 @@ class ImuArray:
             raise ValueError("an IMU array needs at least one IMU")
         self.weights = {k: 1.0 / max(v, 1e-6) ** 2 for k, v in gyro_noise_rad_s.items()}
         self.max_age_s = max_age_s
+        self.primary = next(iter(self.weights))
+        self._label = 0.0  # the first IMU's mount yaw: the axes of the combined samples
         self._latest: dict[str, tuple[float, Vec3, Vec3]] = {}
         self.counts = {"combined": 0, "unknown": 0}
 
@@ -43,11 +45,22 @@ class ImuArray:
 
     def add(self, s: ImuSample) -> ImuSample | None:
         """The array's sample at ``s.t`` (None for an IMU not in the array; an array of
-        one passes its stream through, whatever its id)."""
+        one passes its stream through, whatever its id).
+
+        Only IMUs whose forward axis is known are combined (the others' x and y are a
+        guess each of its own): until the first IMU's is, its samples pass alone."""
         if len(self.weights) == 1:
             return s
         if s.imu not in self.weights:
             self.counts["unknown"] += 1
+            return None
+        if s.imu == self.primary:
+            self._label = s.mount_yaw_rad
+            if not s.forward_known:
+                self._latest.clear()
+                return s
+        if not s.forward_known:
+            self._latest.pop(s.imu, None)
             return None
         self._latest[s.imu] = (s.t, s.acc_m_s2, s.gyro_rad_s)
         ax = ay = az = gx = gy = gz = wsum = 0.0
@@ -72,4 +85,5 @@ class ImuArray:
             seq=s.seq,
             acc_m_s2=(ax * k, ay * k, az * k),
             gyro_rad_s=(gx * k, gy * k, gz * k),
+            mount_yaw_rad=self._label,
         )

@@ -72,12 +72,22 @@ class RawWheels(Message, kw_only=True):
 
 
 class ImuSample(Message, kw_only=True):
-    """A calibrated IMU sample in base axes: biases removed, mounting applied."""
+    """A calibrated IMU sample in base axes: biases removed, mounting applied.
+
+    While the IMU is still learning its mounting yaw (a self-calibration: the
+    rest has given the up axis, the drive has not yet given the forward one),
+    ``forward_known`` is False: z is up, but x and y are the current guess of the
+    forward and left axes. ``mount_yaw_rad`` is the yaw about base z of the
+    mounting applied; when it changes between samples, x and y have turned by
+    the difference (a consumer that keeps vectors in these axes turns them too).
+    """
 
     imu: str = "0"
     seq: int = 0
     acc_m_s2: Vec3  # specific force in base axes (gravity included: +g on z when level)
     gyro_rad_s: Vec3  # angular rate in base axes
+    forward_known: bool = True  # x is the chair's forward axis (the mounting yaw is known)
+    mount_yaw_rad: float = 0.0  # rad, yaw part of the mounting applied (q = q_z(this) q_tilt)
 
 
 class WheelOdometry(Message, kw_only=True):
@@ -127,6 +137,10 @@ class FusedOdometry(Message, kw_only=True):
     slip: bool = False  # a wheel measurement was rejected as inconsistent
     degraded: bool = False  # a sensor is missing or the estimate is not yet initialised
     track_width_m: float = 0.0  # m, effective track width learnt from the gyro (0: not yet)
+    # The IMU's forward axis is known (its mounting yaw): the accelerometer's forward
+    # acceleration is in use (speed prediction, slip attribution), and roll / pitch are
+    # about the chair's axes. False while the self-calibration still learns the yaw.
+    forward_known: bool = True
 
 
 class PoseFix(Message, kw_only=True):
@@ -155,10 +169,17 @@ class CalibrationQuality(msgspec.Struct, kw_only=True):
     gravity_residual_m_s2: float  # RMS of |a - mean a| at rest (noise + vibration)
     gyro_noise_rad_s: float  # RMS gyro deviation at rest (per sample)
     tilt_deg: float  # angle between the sensor's z and the vertical
-    yaw_source: str  # "drive-off", "given" or "none"
-    drive_acc_m_s2: float = 0.0  # RMS horizontal acceleration used for the mounting yaw
-    yaw_consistency: float = 0.0  # 0..1, how one-dimensional the drive-off acceleration was
+    # Where the mounting yaw comes from: "driving" (learnt from the chair's speed changes),
+    # "pushes" (the guided procedure), "given" (known in advance), "none" (not known yet);
+    # "drive-off" in files of older versions.
+    yaw_source: str
+    drive_acc_m_s2: float = 0.0  # m/s^2, RMS of the speed changes the mounting yaw used
+    yaw_consistency: float = 0.0  # 0..1, how much of the horizontal acceleration is along one axis
     yaw_spread_deg: float = 0.0  # 1-sigma uncertainty of the mounting yaw
+    yaw_n_eff: float = 0.0  # how many independent samples the yaw's evidence was worth
+    yaw_evidence_s: float = 0.0  # s of a steady 0.2 m/s^2 speed change worth as much
+    yaw_gain: float = 0.0  # IMU forward acceleration per wheel acceleration (about 1)
+    yaw_known_t: float = 0.0  # s, when the yaw became known (0: not, or given)
     latency_corr: float = 0.0  # peak correlation of wheel and gyro yaw rates (0: not estimated)
 
 
@@ -205,6 +226,14 @@ class FusionCheckpoint(Message, kw_only=True):
     tilt_cov: list[float] = []
     last_gyro_rad_s: tuple[float, float, float] | None = None
     last_acc_m_s2: tuple[float, float, float] | None = None
+    # The mount yaw (rad) of the IMU samples the tilt and the last sample are in (see
+    # ImuSample.mount_yaw_rad; None in older checkpoints: the first sample's), and
+    # whether their forward axis was known.
+    frame_mount_yaw_rad: float | None = None
+    forward_known: bool = True
+    # The gyro's x and y biases learnt at rest (rad/s, base axes) and the rest time (s)
+    # they are the mean of.
+    gyro_bias_xy_rad_s: tuple[float, float, float] | None = None
 
 
 class StartSignal(Message, kw_only=True):
@@ -223,6 +252,7 @@ class StageHealth(Message, kw_only=True):
     rates_hz: dict[str, float] = {}
     counts: dict[str, int] = {}  # received, published, rejected_<reason>, ...
     last_error: str = ""
+    note: str = ""  # what the stage is doing, e.g. how far its self-calibration is
 
 
 M = TypeVar("M", bound=Message)

@@ -220,6 +220,7 @@ class SlipMonitor:
         self._spin = TRUST_RIGHT  # what the spin rule said last
         self._v_ref = 0.0
         self._t_onset = 0.0
+        self._blind = False  # no accelerometer speed for the interval being checked
         self.episodes = 0
 
     @property
@@ -234,15 +235,18 @@ class SlipMonitor:
         d_r: float,
         dpsi: float,
         v_filter: float,
-        dv_acc: float,
+        dv_acc: float | None,
     ) -> WheelStep:
         """Check one interval and give out its travel.
 
         ``d_l, d_r``: wheel travels (m, nominal radius); ``dpsi``: the gyro's heading
         change (rad, bias removed); ``v_filter``: the filter's speed before this
         interval's travel (m/s); ``dv_acc``: the accelerometer's forward speed change
-        over the interval (m/s).
+        over the interval (m/s), None while its forward axis is not known (then the
+        speed cannot tell which wheel slips, only the spin rule can).
         """
+        self._blind = dv_acc is None
+        dv_acc = 0.0 if dv_acc is None else dv_acc
         held = self._held
         while held and held[0].t <= t - self.cfg.slip_window_s:
             self._retire(held.popleft())
@@ -320,7 +324,7 @@ class SlipMonitor:
         m = self.cfg.speed_margin_m_s
         err_r, err_l = abs(v_r - self._v_ref), abs(v_l - self._v_ref)
         # The accelerometer's speed drifts (its bias, tilt): evidence only near the onset.
-        if recent[0].t - self._t_onset <= self.cfg.speed_evidence_s:
+        if not self._blind and recent[0].t - self._t_onset <= self.cfg.speed_evidence_s:
             if min(err_r, err_l) > 3.0 * m:
                 return TRUST_IMU
             if abs(v_r - v_l) > 2.0 * m:

@@ -72,7 +72,7 @@ CASES: list[tuple[Message, set[str]]] = [
     ),
     (
         ImuSample(t=12.5, imu="0", seq=9, acc_m_s2=(0.3, 0.0, 9.8), gyro_rad_s=(0.0, 0.0, 0.5)),
-        names_of("t schema imu seq acc_m_s2 gyro_rad_s"),
+        names_of("t schema imu seq acc_m_s2 gyro_rad_s forward_known mount_yaw_rad"),
     ),
     (
         WheelOdometry(
@@ -119,7 +119,7 @@ CASES: list[tuple[Message, set[str]]] = [
         ),
         names_of(
             "t schema x y yaw roll pitch vx wz cov_pose var_vx gyro_bias_rad_s stationary slip "
-            "degraded track_width_m"
+            "degraded track_width_m forward_known"
         ),
     ),
     (
@@ -160,7 +160,7 @@ CASES: list[tuple[Message, set[str]]] = [
             counts={"received": 10, "rejected_stale": 2},
             last_error="stale: t=1",
         ),
-        names_of("t schema service status rates_hz counts last_error"),
+        names_of("t schema service status rates_hz counts last_error note"),
     ),
     (
         PoseFix(
@@ -191,7 +191,8 @@ CASES: list[tuple[Message, set[str]]] = [
         ),
         names_of(
             "t schema fused wheel_travel_m wheel_yaw filter_states filter_x filter_cov "
-            "tilt_up tilt_offset tilt_cov last_gyro_rad_s last_acc_m_s2"
+            "tilt_up tilt_offset tilt_cov last_gyro_rad_s last_acc_m_s2 frame_mount_yaw_rad "
+            "forward_known gyro_bias_xy_rad_s"
         ),
     ),
 ]

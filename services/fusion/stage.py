@@ -112,7 +112,10 @@ class FusionStage:
             return None
         v = self.array.add(s)
         if v is None:
-            self.counts.reject("unknown_imu", f"imu {s.imu!r} t={s.t}")
+            if s.imu in self.ranks:  # a further IMU still learning its mounting yaw
+                self.counts.c["waiting_mount"] += 1
+            else:
+                self.counts.reject("unknown_imu", f"imu {s.imu!r} t={s.t}")
             return None
         # Newer than the engine's last IMU sample, however far behind a wheel reading it
         # is, the engine takes it now (the wheels' lead model) and its output goes out; a
