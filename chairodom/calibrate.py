@@ -49,8 +49,10 @@ def describe_calibration(cal: ImuCalibration) -> str:
             f"rest {q.rest_end_t - q.rest_start_t:.1f} s ({q.rest_samples} samples), gravity "
             f"{q.gravity_measured_m_s2:.3f} m/s^2, noise {q.gravity_residual_m_s2:.3f} m/s^2, "
             f"gyro {math.degrees(q.gyro_noise_rad_s):.3f} deg/s",
-            f"push {q.drive_acc_m_s2:.2f} m/s^2 rms, consistency {q.yaw_consistency:.2f}, yaw "
-            f"uncertainty {q.yaw_spread_deg:.2f} deg (1 sigma)",
+            f"mounting yaw from {q.yaw_source}: uncertainty {q.yaw_spread_deg:.2f} deg (1 sigma, "
+            f"worth {q.yaw_n_eff:.0f} independent samples), speed changes "
+            f"{q.drive_acc_m_s2:.2f} m/s^2 rms, {100 * q.yaw_consistency:.0f} % of the "
+            "horizontal acceleration explained",
         ]
     return "\n".join(lines)
 

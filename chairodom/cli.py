@@ -217,7 +217,11 @@ def _imu(args: argparse.Namespace) -> int:
 
     return run(
         ImuServiceOptions(
-            bus=_bus(args), source=_source(args), imu=args.imu, calibration=args.calibration
+            bus=_bus(args),
+            source=_source(args),
+            imu=args.imu,
+            calibration=args.calibration,
+            save_calibration=args.save_calibration,
         )
     )
 
@@ -517,8 +521,16 @@ def _parser() -> argparse.ArgumentParser:
     bus_args(sp)
     source_args(sp)
     sp.add_argument("--imu", default="0", help="IMU id (several IMUs allowed)")
-    sp.add_argument("--calibration", type=Path, metavar="FILE")
-    hw = sp.add_argument_group("mpu9250 source (an MPU-9250/9255/6050 on I2C)")
+    sp.add_argument(
+        "--calibration", type=Path, metavar="FILE", help="stored (default: calibrate itself)"
+    )
+    sp.add_argument(
+        "--save-calibration",
+        type=Path,
+        metavar="FILE",
+        help="store what it learns of itself (once the mounting yaw is known) for --calibration",
+    )
+    hw = sp.add_argument_group("mpu9250 source (an MPU-9250/9255/6500/6050 on I2C)")
     hw.add_argument("--i2c-bus", "--bus", type=int, default=1, metavar="N", help="/dev/i2c-N")
     hw.add_argument("--address", default="0x68", help="0x68 (AD0 low) or 0x69")
     hw.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="output data rate")

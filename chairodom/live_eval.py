@@ -2,11 +2,12 @@
 
 ``chairodom up --record FILE --evaluate`` scores the fused and wheel odometry
 exactly as they were published (from the recording). The fused estimate
-starts when the IMU is calibrated (at once with a stored calibration, after
-the first rest and drive-off otherwise) and is aligned to the truth there.
+starts when the IMU is levelled (at once with a stored calibration, at the
+end of its first rest of 3 s otherwise) and is aligned to the truth there.
 The IMU-only column is computed here from the recorded raw samples with the
-calibration the IMU service announced, from the very first sample, so that
-it is not handicapped by starting in motion. The truth is the simulator's
+last calibration the IMU service announced (its mounting yaw learnt while
+driving), from the very first sample, so that it is not handicapped by
+starting in motion. The truth is the simulator's
 (shifted to the wall clock the sources played on) or the replayed run's
 ``ground_truth.csv``.
 """
@@ -54,8 +55,8 @@ def estimates_from_recording(path, keys) -> dict[str, np.ndarray]:  # type: igno
             first_wheel = decode(payload, RawWheels).t
         elif key == keys.raw_imu():
             raw.append(decode(payload, RawImu))
-        elif key == keys.calibration() and cal is None:
-            cal = decode(payload, ImuCalibration)
+        elif key == keys.calibration():
+            cal = decode(payload, ImuCalibration)  # the last: the best the IMU learnt
     if not fused:
         raise DatasetError(f"{path}: no fused odometry recorded")
     if first_wheel is not None:  # the wheel estimate starts at pose 0 at its first reading
@@ -86,5 +87,5 @@ def evaluate_live(o: UpOptions, start_at: float | None) -> str:
             raise DatasetError(f"{spec.path}: no ground_truth.csv to evaluate against")
         truth, name = run.truth.data, f"live {run.meta.name}"
     started = est["fused"][0, 0] - truth[0, 0]
-    note = f"\nfused odometry from t+{started:.1f} s (when the IMU was calibrated)"
+    note = f"\nfused odometry from t+{started:.1f} s (the end of the IMU's first rest)"
     return format_table(evaluate_estimates(name, truth, est)) + (note if started > 1.0 else "")

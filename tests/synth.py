@@ -39,20 +39,28 @@ def rest_then_push(
     push_acc: float = 0.4,
     push_s: float = 1.5,
     cruise_s: float = 2.0,
+    brake_s: float = 0.0,
+    after_s: float = 0.0,
     g: float = 9.81,
     gyro_bias: tuple[float, float, float] = (0.0, 0.0, 0.0),
     acc_noise: float = 0.0,
     gyro_noise: float = 0.0,
     seed: int = 0,
 ) -> dict[str, np.ndarray]:
-    """The seed's calibration motion: still, then pushed straight forward.
+    """The seed's calibration motion: still, then pushed straight forward (and, with
+    ``brake_s``, braked to a stop again, then ``after_s`` still).
 
     Returns IMU samples in sensor axes and the wheels' cumulative travel.
     """
     rng = np.random.default_rng(seed)
-    n = round((rest_s + push_s + cruise_s) * rate_hz) + 1
+    n = round((rest_s + push_s + cruise_s + brake_s + after_s) * rate_hz) + 1
     t = np.arange(n) / rate_hz
     a_fwd = np.where((t >= rest_s) & (t < rest_s + push_s), push_acc, 0.0)
+    t_brake = rest_s + push_s + cruise_s
+    if brake_s > 0:
+        a_fwd = np.where(
+            (t >= t_brake) & (t < t_brake + brake_s), -push_acc * push_s / brake_s, a_fwd
+        )
     v = np.concatenate([[0.0], np.cumsum(a_fwd[:-1]) / rate_hz])
     s = np.concatenate([[0.0], np.cumsum(v[:-1] + 0.5 * a_fwd[:-1] / rate_hz) / rate_hz])
     f_base = np.column_stack([a_fwd, np.zeros(n), np.full(n, g)])

@@ -234,9 +234,13 @@ def test_replay_csvs_one_row_per_valid_input_row(cli: Cli) -> None:
     out = cli.out["replay"]
     imu_kept, _ = valid_rows(cli.clean / "imu.csv")
     wheel_kept, _ = valid_rows(cli.clean / "wheels.csv")
+    # The IMU calibrates itself: fused from its first rest on, which replay.json says.
+    fusion = json.loads((out / "replay.json").read_text())["fusion"]
+    assert 3.0 <= fusion["from_s"] < 5.0 and "first rest" in fusion["why"]
+    fused = [r[0] for r in imu_kept if float(r[0]) >= fusion["from_t"]]
     expected_t = {
-        "odom.csv": [r[0] for r in imu_kept],  # one fused pose per valid IMU row
-        "imu_odom.csv": [r[0] for r in imu_kept],
+        "odom.csv": fused,  # one fused pose per valid IMU row from then on
+        "imu_odom.csv": fused,
         "wheel_odom.csv": [r[0] for r in wheel_kept],  # pose 0 at the first reading
     }
     for name, ts in expected_t.items():
@@ -276,15 +280,24 @@ def test_replay_json_counts_the_dropped_rows(cli: Cli) -> None:
     assert counts["dropped_rows"] == expected
 
 
-def test_replay_with_the_written_calibration_gives_the_same_output(cli: Cli) -> None:
+def test_replay_with_the_written_calibration_fuses_from_the_start(cli: Cli) -> None:
+    """The calibration a replay wrote (what the IMU learnt, its mounting yaw included)
+    given back: fused from the first sample, forward axis known at once, the same track."""
     p = cli.res["recal"]
     assert p.returncode == 0, p.stderr
     a, b = cli.out["replay"], cli.out["recal"]
-    for name in ("odom.csv", "wheel_odom.csv", "imu_odom.csv"):
-        assert (b / name).read_bytes() == (a / name).read_bytes(), name
+    assert (b / "wheel_odom.csv").read_bytes() == (a / "wheel_odom.csv").read_bytes()
     assert json.loads((b / "calibration.json").read_text()) == json.loads(
         (a / "calibration.json").read_text()
     )
+    imu_kept, _ = valid_rows(cli.clean / "imu.csv")
+    _header, rows = csv_rows(b / "odom.csv")
+    assert [r[0] for r in rows] == [r[0] for r in imu_kept]  # every valid row, from the first
+    info = json.loads((b / "replay.json").read_text())["fusion"]
+    assert info["why"].startswith("stored calibration") and info["from_s"] == 0.0
+    _, learnt = numbers(a / "odom.csv")
+    _, stored = numbers(b / "odom.csv")
+    assert math.dist(learnt[-1, 1:3], stored[-1, 1:3]) < 0.03
 
 
 def test_injected_bad_rows_are_dropped_and_counted(cli: Cli) -> None:

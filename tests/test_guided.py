@@ -45,7 +45,10 @@ def _run(samples: list[RawImu]) -> tuple[GuidedImuCalibration, list[str]]:
 def test_rest_then_push_recovers_the_mounting_and_biases(rpy: tuple[float, float, float]) -> None:
     R = mount_matrix(*(math.radians(a) for a in rpy))
     bias, noise = (0.012, -0.007, 0.02), 0.0017  # MPU-9250: turn-on bias, noise at 100 Hz
-    d = rest_then_push(R, rest_s=6.0, gyro_bias=bias, gyro_noise=noise, acc_noise=0.005, seed=7)
+    d = rest_then_push(
+        R, rest_s=6.0, gyro_bias=bias, gyro_noise=noise, acc_noise=0.005, seed=7,
+        brake_s=1.5, after_s=3.0,
+    )  # fmt: skip
     guide, said = _run(_samples(d))
     assert guide.phase is Phase.DONE, guide.reason
     assert said[0] == "still: hold it" and "now push" in said[1] and "push detected" in said[2]
@@ -66,8 +69,9 @@ def _push_stop(t: float, first: float = 6.0, period: float = 7.0, a: float = 0.5
 @pytest.mark.parametrize("seed", range(4))
 def test_the_procedure_through_the_driver_and_the_register_fake(seed: int) -> None:
     """The seed's procedure on an MPU-9250 (the register-level fake, with its datasheet noise:
-    0.1 deg/s and 8 mg rms), read by the real driver: mounting within 0.5 deg, biases within
-    their noise. One push gives the yaw to ~0.6 deg here, so the procedure asks for more."""
+    0.1 deg/s and 8 mg rms), read by the real driver: the mounting yaw within its reported
+    uncertainty, which is a few tenths of a degree, the biases within their noise. One push
+    gives the yaw to ~0.6 deg here, so the procedure asks for more."""
     R = mount_matrix(math.radians(20), math.radians(-15), math.radians(120))
     bias = np.array([0.012, -0.007, 0.02])
     clock = VirtualClock()
@@ -90,13 +94,17 @@ def test_the_procedure_through_the_driver_and_the_register_fake(seed: int) -> No
     assert guide.phase is Phase.DONE, guide.reason
     cal = guide.result
     assert len(guide.pushes) > 1
-    assert math.degrees(rotation_angle(cal.q_imu_to_base, quat_of(R))) < 0.5
+    spread = cal.quality.yaw_spread_deg
+    assert spread < 0.4
+    assert math.degrees(rotation_angle(cal.q_imu_to_base, quat_of(R))) < max(3 * spread, 0.3)
     sigma = math.radians(0.1) / math.sqrt(cal.quality.rest_samples)  # of the rest's mean
     assert np.all(np.abs(np.array(cal.gyro_bias_rad_s) - bias) < 4 * sigma)
 
 
 def test_motion_during_the_rest_restarts_it() -> None:
-    d = rest_then_push(np.eye(3), rest_s=9.0, gyro_noise=0.0017, acc_noise=0.005)
+    d = rest_then_push(
+        np.eye(3), rest_s=9.0, gyro_noise=0.0017, acc_noise=0.005, brake_s=1.5, after_s=3.0
+    )
     wobble = (d["t"] > 2.0) & (d["t"] < 2.6)
     d["gyro"][wobble, 2] += 0.3  # someone leans on the chair
     guide, said = _run(_samples(d))

@@ -137,8 +137,11 @@ def streams(tmp_path_factory):  # type: ignore[no-untyped-def]
     cal = calibrate_run(run, wheels)
     imu_stage = ImuStage(cal)
     imu = [
-        imu_stage.process(RawImu(t=r[0], seq=k, acc_m_s2=tuple(r[1:4]), gyro_rad_s=tuple(r[4:7])))
+        s
         for k, r in enumerate(run.imus()["0"].data.tolist())
+        for s in imu_stage.process(
+            RawImu(t=r[0], seq=k, acc_m_s2=tuple(r[1:4]), gyro_rad_s=tuple(r[4:7]))
+        )
     ]
     return cal, imu, wheels
 

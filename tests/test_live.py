@@ -22,8 +22,7 @@ from chairodom.bus import Keys, open_session
 from chairodom.common.messages import FusedOdometry, ImuCalibration, decode, encode
 from chairodom.dataset import load_run
 from chairodom.recording import message_type, read_recording
-from chairodom.replay import calibrate_run, geometry_of, replay_run, wheel_odometry
-from chairodom.services.encoder.stage import EncoderStage
+from chairodom.replay import imu_outputs, replay_run
 from chairodom.sim import simulate
 
 KEYS = Keys()
@@ -91,7 +90,10 @@ def test_calibration_queryable_answers(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     simulate(run_dir, seed=3)
     run = load_run(run_dir)
-    expected = calibrate_run(run, wheel_odometry(run, EncoderStage(geometry_of(run))))
+    # The IMU calibrates itself from the run as the offline replay does: at its first rest,
+    # then refined as the chair drives; it serves whichever it has in use.
+    _, in_use, _ = imu_outputs(run)
+    expected = {msgspec.json.encode(c) for c in in_use if c is not None}
     port = free_port()
     with (
         processes(
@@ -109,7 +111,7 @@ def test_calibration_queryable_answers(tmp_path: Path) -> None:
             return bool(got)
 
         wait_for(ask, 30, "a calibration reply")
-        assert msgspec.to_builtins(got[0]) == msgspec.to_builtins(expected)
+        assert msgspec.json.encode(got[0]) in expected
         assert stop(imu) == 0  # SIGTERM: a clean exit, session closed
 
 
@@ -208,6 +210,6 @@ def test_a_slow_subscriber_cannot_stall_the_chair(tmp_path: Path) -> None:
         slow.kill()
         slow.wait()
     assert up.returncode == 0, err
-    n_imu = len(load_run(run_dir).imu.data)
-    assert len(_fused(rec)) == n_imu  # the chair's own recorder lost nothing
+    n_fused = len(replay_run(load_run(run_dir)).fused)  # one per IMU sample from the first rest
+    assert len(_fused(rec)) == n_fused  # the chair's own recorder lost nothing
     assert elapsed < 58.3 / 5 + 15  # the run went at its pace (startup included)

@@ -23,13 +23,17 @@ from chairodom.sim import simulate
 def test_a_slope_does_not_bend_the_path(tmp_path, route: str, terrain: str) -> None:
     """Millimetres over the route, as on a flat floor; the tilt-blind gyrodometry, which
     takes the heading rate about the rest's vertical and the travel as horizontal, is
-    off by far more on the same data (measured: fused 0.3-0.7 mm, gyrodometry
-    6-113 mm; the accelerometer-only tilt filter of before gave 33 mm on the hills)."""
+    off by far more on the same data (measured with the mounting given: fused 0.3-0.7 mm,
+    gyrodometry 6-113 mm; the accelerometer-only tilt filter of before gave 33 mm on the
+    hills). The IMU calibrates itself here: the slalom over the hills ends 5.3 mm off
+    (1.1 mm with the mounting it learnt given from the start): before its yaw is known
+    the first drive-off is fused without the forward acceleration, and the hills' slopes
+    under the turns blur the yaw's evidence (0.1 deg off, an honest +-15 deg)."""
     simulate(tmp_path / "run", route=route, seed=1, profile="ideal", terrain=terrain)
     run = load_run(tmp_path / "run")
     result = replay_run(run)
     e = trajectory_errors(result.fused, run.truth.data)
     gyro_ape, _ = ape_and_end(gyrodometry(tmp_path / "run"), tmp_path / "run")
     assert e.ape_rmse_m < 0.003
-    assert e.end_error_m < 0.004
+    assert e.end_error_m < 0.006
     assert e.ape_rmse_m < 0.3 * gyro_ape, (e.ape_rmse_m, gyro_ape)

@@ -2,26 +2,42 @@
 
 Source -> ``sensors/imu/{imu}`` (raw, sensor frame); calibration ->
 ``imu/{imu}`` (base frame, biases removed); the calibration in use is served
-on ``calibration/imu/{imu}``. It comes from ``--calibration FILE``; for a
-replayed run, from the run itself, exactly as the offline replay does; else
-from the stream: samples are published raw only until a rest and a
-drive-off have been seen.
+on ``calibration/imu/{imu}`` and announced there when it changes. It comes
+from ``--calibration FILE``; for a replayed run, from the run itself, exactly
+as the offline replay does; else from the stream: the IMU calibrates itself
+(:class:`~chairodom.common.self_calibration.ImuSelfCalibration`), reading the
+wheel odometry on ``odom/wheels`` where an encoder service publishes it
+(rest needs still wheels, the mounting yaw their acceleration; with no wheel
+reading in the first ``wheels_wait_s`` it goes on with the IMU alone).
+Calibrated samples flow from the first rest on; health says what the
+calibration waits for. ``--save-calibration FILE`` stores what it learnt,
+for the next start's ``--calibration``.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import zenoh
+
 from chairodom.bus import BusOptions, Health, StopFlag, open_session, publisher
-from chairodom.calibration_store import load_calibration
-from chairodom.common.calibration import OnlineCalibrator
-from chairodom.common.errors import ConfigError
-from chairodom.common.messages import ImuCalibration, RawImu, encode
+from chairodom.calibration_store import load_calibration, save_calibration
+from chairodom.common.errors import ConfigError, DecodeError
+from chairodom.common.messages import (
+    ImuCalibration,
+    ImuSample,
+    RawImu,
+    WheelOdometry,
+    decode,
+    encode,
+)
+from chairodom.common.self_calibration import ImuSelfCalibration
 from chairodom.services.imu.stage import ImuStage
 from chairodom.services.shell import History, StartGate, pump_bus, pump_rows
 from chairodom.sources import SourceOptions
@@ -40,76 +56,159 @@ class ImuServiceOptions:
     source: SourceOptions
     imu: str = "0"
     calibration: Path | None = None
+    save_calibration: Path | None = None  # where to store what the IMU learns of itself
+    wheels_wait_s: float = 10.0  # no wheel reading this long after the first sample: IMU alone
+    announce_s: float = 10.0  # a refined calibration is announced at most this often
 
 
-def _rows(
-    o: ImuServiceOptions, cal: ImuCalibration | None
-) -> tuple[list, ImuCalibration | None, dict]:
-    """The source's rows, the run's own calibration for a replay, and the play schedule."""
+@dataclass
+class _Replayed:
+    """A replayed run's calibrated samples, computed as the offline replay does (one per
+    row; None before the first rest) and the calibration in use at each."""
+
+    samples: list[list[ImuSample]]
+    calibrations: list[ImuCalibration | None]
+
+
+def _rows(o: ImuServiceOptions, cal: ImuCalibration | None) -> tuple[list, _Replayed | None, dict]:
+    """The source's rows, a replayed run's own calibrated samples, and the play schedule."""
     src = o.source
     if src.kind == "replay":
         from chairodom.dataset import load_run
-        from chairodom.replay import calibrate_run, geometry_of, wheel_odometry
-        from chairodom.services.encoder.stage import EncoderStage
+        from chairodom.replay import imu_outputs
 
         run = load_run(src.spec.path)  # type: ignore[arg-type]
         tables = run.imus()
         if o.imu not in tables:
             raise ConfigError(f"{run.path}: no IMU {o.imu!r} (it has {', '.join(tables)})")
-        if cal is None:
-            wheels = wheel_odometry(run, EncoderStage(geometry_of(run)))
-            cal = calibrate_run(run, wheels, o.imu)
+        samples, cals, _ = imu_outputs(run, o.imu, cal)
         # One schedule for every IMU of the run (and the encoder): they start together.
         schedule = src.replay_schedule((run.imu.data[0, 0], run.wheels.data[0, 0]))
-        return tables[o.imu].data.tolist(), cal, schedule
+        return tables[o.imu].data.tolist(), _Replayed(samples, cals), schedule
     from chairodom.sim import simulate_run
 
     rate = src.sim_rate_hz or 100.0
     sim = simulate_run(src.sim_route, src.sim_seed, imu_rate_hz=rate)
     offset = sim.meta["simulation"]["truth"]["clock_offset_s"]
-    return sim.imu.tolist(), cal, src.sim_schedule(sim.duration_s, offset, rate)
+    return sim.imu.tolist(), None, src.sim_schedule(sim.duration_s, offset, rate)
 
 
 class _Imu:
     """Calibration state and the two outputs of one IMU."""
 
-    def __init__(self, o: ImuServiceOptions, cal: ImuCalibration | None, session, health) -> None:  # type: ignore[no-untyped-def]
+    def __init__(
+        self,
+        o: ImuServiceOptions,
+        cal: ImuCalibration | None,
+        replayed: _Replayed | None,
+        session: zenoh.Session,
+        health: Health,
+    ) -> None:
         keys = o.bus.keys
-        self.o, self.health = o, health
-        self.stage = ImuStage(cal) if cal is not None else None
-        self.online = OnlineCalibrator(imu_id=o.imu) if cal is None else None
+        self.o, self.health, self.replayed = o, health, replayed
+        self.stage: ImuStage | None = None
+        if replayed is None and cal is not None:
+            self.stage = ImuStage(cal)
+        elif replayed is None:
+            self.stage = ImuStage(learn=ImuSelfCalibration(imu_id=o.imu))
+        self.wheels: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self.wheel_seen = False
+        self.first_t: float | None = None
         self.pub_raw = publisher(session, keys.raw_imu(o.imu), lossless=o.source.lossless)
         self.pub_imu = publisher(session, keys.imu(o.imu), lossless=o.source.lossless)
         self.pub_cal = publisher(session, keys.calibration(o.imu), lossless=True)
         self.history: History | None = None  # what it published lately, for a restart
         self.cal_key = keys.calibration(o.imu)
+        self.current: ImuCalibration | None = cal
+        self._announced: tuple[ImuCalibration | None, bool, float] = (None, False, -math.inf)
+        self._saved: ImuCalibration | None = None
         if cal is not None:
             self.pub_cal.put(encode(cal))  # whoever listens learns it at once
 
-    def serve(self, query) -> None:  # type: ignore[no-untyped-def]
-        if self.stage is None:
+    def serve(self, query: zenoh.Query) -> None:
+        if self.current is None:
             query.reply_err(b"not calibrated yet")
         else:
-            query.reply(self.cal_key, encode(self.stage.applier.cal))
+            query.reply(self.cal_key, encode(self.current))
 
-    def handle(self, raw: RawImu) -> None:
-        if self.stage is None:
-            found = self.online.add(raw)  # type: ignore[union-attr]
-            if found is None:
-                return
-            self.stage = ImuStage(found)
-            self.pub_cal.put(encode(found))
-            log.info("calibrated, mount rpy %s deg", [round(a, 2) for a in found.mount_rpy_deg])
-        out = self.stage.process(raw)
-        if out is not None:
+    def on_wheels(self, s: zenoh.Sample) -> None:
+        self.wheels.put(s.payload.to_bytes())  # taken in order on the sample thread
+
+    def _take_wheels(self, t: float) -> None:
+        stage = self.stage
+        while True:
+            try:
+                payload = self.wheels.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                w = decode(payload, WheelOdometry)
+            except DecodeError:
+                continue  # the fusion counts bad wheel payloads; here they are only a hint
+            self.wheel_seen = True
+            if stage is not None and math.isfinite(w.t) and math.isfinite(w.travel_m):
+                stage.on_wheels(w)
+        learn = stage.learn if stage is not None else None
+        if learn is not None and learn.wheels and not self.wheel_seen:
+            if self.first_t is None:
+                self.first_t = t
+            elif t - self.first_t > self.o.wheels_wait_s:
+                log.warning("no wheel odometry in %.0f s: calibrating from the IMU alone",
+                            self.o.wheels_wait_s)  # fmt: skip
+                learn.imu_only()
+
+    def handle(self, raw: RawImu, i: int = -1) -> None:
+        if self.replayed is not None:  # as the offline replay computed it
+            ok = 0 <= i < len(self.replayed.samples)
+            outs = self.replayed.samples[i] if ok else []
+            cal = self.replayed.calibrations[i] if ok else None
+        else:
+            self._take_wheels(raw.t)
+            outs = self.stage.process(raw)  # type: ignore[union-attr]
+            cal = self.stage.calibration  # type: ignore[union-attr]
+        if cal is not None:
+            self._announce(cal, outs[-1].forward_known if outs else False, raw.t)
+        for out in outs:  # at the end of the first rest, those since it ended
             payload = encode(out)
             self.pub_imu.put(payload)
             if self.history is not None:
                 self.history.add(out.t, payload)
 
+    def _announce(self, cal: ImuCalibration, forward: bool, t: float) -> None:
+        """On ``calibration/imu/{imu}``: the first calibration, the one that brings the
+        forward axis, then a refined one now and then (and stored, if asked)."""
+        self.current = cal
+        last, was, at = self._announced
+        if cal is last or (forward == was and last is not None and t - at < self.o.announce_s):
+            return
+        self._announced = (cal, forward, t)
+        self.pub_cal.put(encode(cal))
+        q = cal.quality
+        log.info("calibration: mount rpy %s deg (%s)", [round(a, 2) for a in cal.mount_rpy_deg],
+                 self.status())  # fmt: skip
+        if self.o.save_calibration is not None and forward and q is not None:
+            self.save()
+
+    def save(self) -> None:
+        cal = self.current
+        if self.o.save_calibration is None or cal is None or cal is self._saved:
+            return
+        if cal.quality is not None and cal.quality.yaw_source == "none":
+            return  # the mounting yaw is not known yet: nothing worth recalling
+        try:
+            save_calibration(self.o.save_calibration, cal, keep_backup=True)
+            self._saved = cal
+        except OSError as err:
+            log.warning("cannot store the calibration in %s: %s", self.o.save_calibration, err)
+
+    def status(self) -> str:
+        if self.stage is not None:
+            return self.stage.status()
+        return "the run's own calibration" if self.current is not None else "waiting for a rest"
+
     def emit(self, raw: RawImu) -> None:
         self.pub_raw.put(encode(raw))
-        self.handle(raw)
+        self.handle(raw, raw.seq)
 
     def make(self, i: int, row: Sequence[float], emitted: float) -> RawImu:
         t = row[0] if self.o.source.kind == "replay" else emitted  # a driver stamps on receipt
@@ -127,14 +226,11 @@ class _Imu:
         extra = {"rejected_decode": rejected_decode} | {
             f"device_{k}": v for k, v in (device or {}).items()
         }
-        if self.stage is None:
-            err = self.online.last_error  # type: ignore[union-attr]
-            self.health.report(extra, status="calibrating", last_error=err, force=force)
-            return
-        counts = self.stage.counts.as_dict() | extra
-        self.health.report(
-            counts, status=status, last_error=self.stage.counts.last_error, force=force
-        )
+        counts = (self.stage.counts.as_dict() if self.stage is not None else {}) | extra
+        err = self.stage.counts.last_error if self.stage is not None else ""
+        if self.current is None and status == "ok":
+            status = "calibrating"
+        self.health.report(counts, status=status, last_error=err, force=force, note=self.status())
 
 
 def _pump_device(src: Mpu9250Source, imu: _Imu, stop: StopFlag) -> None:
@@ -152,7 +248,7 @@ def run(o: ImuServiceOptions) -> int:
     keys = o.bus.keys
     cal = load_calibration(o.calibration) if o.calibration else None
     live = o.source.kind in ("bus", "mpu9250")
-    rows, cal, schedule = _rows(o, cal) if not live else ([], cal, {})
+    rows, replayed, schedule = _rows(o, cal) if not live else ([], None, {})
     device = None
     if o.source.kind == "mpu9250":  # the device first: a missing one is a clear error at once
         from chairodom.hw.mpu9250 import open_mpu9250
@@ -161,9 +257,10 @@ def run(o: ImuServiceOptions) -> int:
     with open_session(o.bus) as session:
         gate = StartGate(session, keys) if o.source.wait_start else None
         health = Health(session, keys, "imu" if o.imu == "0" else f"imu{o.imu}")
-        imu = _Imu(o, cal, session, health)
+        imu = _Imu(o, cal, replayed, session, health)
         queryable = session.declare_queryable(keys.calibration(o.imu), imu.serve)
         imu.history = History(session, keys.history(f"imu/{o.imu}"))
+        wheels = session.declare_subscriber(keys.odom_wheels(), imu.on_wheels)
         try:
             if device is not None:
                 _pump_device(device, imu, stop)
@@ -181,6 +278,8 @@ def run(o: ImuServiceOptions) -> int:
                     pump_rows(rows, imu.make, imu.emit, imu.report, stop, **schedule)
                     imu.report(0, "done", force=True)
         finally:
+            imu.save()
+            wheels.undeclare()
             imu.history.close()
             queryable.undeclare()
     return 0
