@@ -1,6 +1,15 @@
-"""The accuracy report of issue 5: a scenario matrix on the simulator, the DRIVE Warthog runs.
+"""Accuracy reports: a scenario matrix on the simulator, the DRIVE Warthog runs, and the
+IMU's self-calibration on rotated real logs and on a vibrating simulated chair.
 
-    .venv/bin/python tests/acceptance.py [sim] [warthog] [--seeds 1,2,3]
+    .venv/bin/python tests/acceptance.py [sim] [warthog] [rotated] [vibration] [shaking]
+                                         [--seeds 1,2,3]
+
+``rotated``: the ten DRIVE logs with the IMU data turned to random mountings
+(three per log: tilt up to 30 deg, any yaw; ``imu_to_base`` removed), so the
+mounting must be found from the data; ``vibration``: levels of frame vibration
+x routes x drive-offs x seeds on the simulator; ``shaking``: the DRIVE logs'
+IMU spectra at rest and moving, per terrain (what the simulator's vibration is
+modelled on).
 
 Per run: fused and plain-gyrodometry APE (tests/baseline.py, no chairodom code),
 their ratio, the end-error reduction against wheels-only odometry, and the
@@ -12,16 +21,29 @@ against the one a batch least-squares fit over the whole run finds
 
 from __future__ import annotations
 
+import json
 import math
+import shutil
 import statistics
 import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 from accuracy import WARTHOG, WARTHOG_RUNS, Scores, score
+from baseline import ape_and_end, gyrodometry
 
 from chairodom.calibrate import _wheel_data_from_run
+from chairodom.common.frames import (
+    quat_from_axis_angle,
+    quat_from_matrix,
+    quat_mul,
+    quat_to_matrix,
+    rotation_angle,
+)
 from chairodom.common.wheel_calibration import fit_wheel_geometry
+from chairodom.dataset import load_run
+from chairodom.replay import replay_run
 from chairodom.sim import simulate
 
 # (name, simulate() keywords): heavy slip, arcs, tilted mounts, 10-minute runs, 400 Hz, slopes.
@@ -101,16 +123,189 @@ def warthog() -> list[tuple[Scores, float]]:
     return out
 
 
+def _yaw_error_deg(q_found, q_true) -> float:  # type: ignore[no-untyped-def]
+    """The forward axis found against the true one, about the vertical (deg)."""
+    D = quat_to_matrix(q_found) @ quat_to_matrix(q_true).T
+    return math.degrees(math.atan2(D[1, 0], D[0, 0]))
+
+
+def _random_mounting(rng: np.random.Generator) -> np.ndarray:
+    """A mounting tilted by up to 30 deg in any direction, with any yaw (sensor to base)."""
+    tilt, azimuth, yaw = (math.radians(rng.uniform(0, 30)), *rng.uniform(-math.pi, math.pi, 2))
+    q = quat_mul(quat_from_axis_angle([0, 0, 1], azimuth), quat_from_axis_angle([0, 1, 0], tilt))
+    return quat_to_matrix(quat_mul(q, quat_from_axis_angle([0, 0, 1], yaw)))
+
+
+def rotated_copy(src: Path, dst: Path, R: np.ndarray) -> None:
+    """``src`` with its IMU seen from a mounting ``R`` (sensor to the logged axes), the
+    known mounting removed from ``meta.json``."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in ("wheels.csv", "ground_truth.csv"):
+        shutil.copy(src / f, dst / f)
+    meta = json.loads((src / "meta.json").read_text())
+    meta.pop("imu_to_base", None)
+    (dst / "meta.json").write_text(json.dumps(meta))
+    header = (src / "imu.csv").read_text().split("\n", 1)[0]
+    d = np.genfromtxt(src / "imu.csv", delimiter=",", skip_header=1)
+    d[:, 1:4], d[:, 4:7] = d[:, 1:4] @ R, d[:, 4:7] @ R  # each row R^T v
+    np.savetxt(dst / "imu.csv", d, delimiter=",", header=header, comments="", fmt="%.9g")
+
+
+def rotated(seeds: list[int]) -> None:
+    """Issue 11's first acceptance: every rotated log replays; the mounting found, the
+    rotation applied taken out (what is left is the IMU's own misalignment), agrees
+    over the rotations and lies near identity; fused / gyrodometry APE."""
+    ratios, offs, spreads = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in WARTHOG_RUNS:
+            src = WARTHOG / name
+            gyro = ape_and_end(gyrodometry(src), src)[0]
+            own = []
+            for seed in seeds:
+                R = _random_mounting(np.random.default_rng(1000 * seed + WARTHOG_RUNS.index(name)))
+                dst = Path(tmp) / f"{name}-{seed}"
+                rotated_copy(src, dst, R)
+                result = replay_run(load_run(dst))
+                fused = ape_and_end(result.fused, dst)[0]
+                M = quat_to_matrix(result.calibration.q_imu_to_base) @ R.T  # logged -> base
+                own.append(M)
+                q = result.calibration.quality
+                t0 = load_run(dst).imu.data[0, 0]
+                fwd = result.fusion_info["forward_from_t"]
+                yaw = math.degrees(math.atan2(M[1, 0], M[0, 0]))
+                off = math.degrees(rotation_angle(quat_from_matrix(M), [1.0, 0.0, 0.0, 0.0]))
+                offs.append(off)
+                ratios.append(fused / gyro)
+                print(
+                    f"{name:27} s{seed} own mounting {off:5.2f} deg from identity (yaw "
+                    f"{yaw:+6.2f} +- {q.yaw_spread_deg:5.2f} deg, n_eff {q.yaw_n_eff:5.1f}; "
+                    f"forward axis from {'-' if fwd is None else f'{fwd - t0:.0f} s'}) | "
+                    f"fused {fused:.3f} gyro {gyro:.3f} ratio {fused / gyro:.3f}",
+                    flush=True,
+                )
+            spread = max(
+                math.degrees(rotation_angle(quat_from_matrix(a), quat_from_matrix(b)))
+                for a in own
+                for b in own
+            )
+            spreads.append(spread)
+            print(f"{'':27} the {len(own)} rotations' own mountings agree within {spread:.3f} deg")
+    print(
+        f"ROTATED {len(ratios)} runs: median APE ratio {statistics.median(ratios):.3f} "
+        f"(target <= 0.8), max {max(ratios):.3f} (target <= 1.1); own mountings agree within "
+        f"{max(spreads):.3f} deg (target 0.5), {max(offs):.2f} deg from identity at most "
+        f"(target 2), within 2 deg on {sum(o <= 2.0 for o in offs)}/{len(offs)}"
+    )
+
+
+VIBRATION_LEVELS = (0.2, 0.5, 1.0, 2.0)
+VIBRATION_RUNS: list[tuple[str, dict]] = [
+    ("rectangle", dict(route="seed-rectangle")),
+    ("figure-eight", dict(route="figure-eight")),
+    ("rectangle turn-first", dict(route="seed-rectangle", start="turn")),
+    ("slalom gentle", dict(route="slalom", accel_m_s2=0.1)),
+    ("long 5 min", dict(route="long", duration_s=300)),
+    ("rectangle moving start", dict(route="seed-rectangle", start="moving")),
+]
+
+
+def vibration(seeds: list[int]) -> None:
+    """Issue 11's second acceptance: every run replays; the mounting yaw found; fused /
+    gyrodometry APE (the baseline from the same first rest)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for level in VIBRATION_LEVELS:
+            for name, kw in VIBRATION_RUNS:
+                for seed in seeds:
+                    d = Path(tmp) / f"{name.replace(' ', '-')}-{level}-{seed}"
+                    simulate(d, seed=seed, vibration_m_s2=level, **kw)
+                    meta = json.loads((d / "meta.json").read_text())
+                    result = replay_run(load_run(d))
+                    t_from = result.fusion_info["from_t"]
+                    fused = ape_and_end(result.fused, d)[0]
+                    gyro = ape_and_end(gyrodometry(d, start_t=t_from), d)[0]
+                    err = _yaw_error_deg(
+                        result.calibration.q_imu_to_base,
+                        meta["simulation"]["truth"]["q_imu_to_base"],
+                    )
+                    q = result.calibration.quality
+                    push = kw.get("accel_m_s2", 0.4)
+                    rows.append((fused / gyro, abs(err), push))
+                    print(
+                        f"vib {level:3.1f} {name:24} s{seed} yaw error {err:+6.2f} deg (+- "
+                        f"{q.yaw_spread_deg:5.2f}, {q.yaw_source}) | fused {fused:.3f} gyro "
+                        f"{gyro:.3f} ratio {fused / gyro:.3f}",
+                        flush=True,
+                    )
+    ratios = [r[0] for r in rows]
+    firm = [r[1] for r in rows if r[2] >= 0.2]
+    print(
+        f"VIBRATION {len(rows)} runs: median APE ratio {statistics.median(ratios):.3f} "
+        f"(target <= 0.7), max {max(ratios):.3f} (target <= 1.05); mounting yaw within 1 deg "
+        f"on {sum(e <= 1.0 for e in firm)}/{len(firm)} runs with pushes >= 0.2 m/s^2 (worst "
+        f"{max(firm):.2f} deg)"
+    )
+
+
+SHAKE_BANDS_HZ = ((0.05, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 7.0), (7.0, 10.0))
+
+
+def shaking() -> None:
+    """The DRIVE logs' IMU specific force per band (Welch, 64-sample Hann windows wholly
+    at rest, slow 0.2-0.8 m/s or fast > 1 m/s), per terrain: what vibration is."""
+    table: dict[tuple[str, str], list] = {}
+    for name in WARTHOG_RUNS:
+        d = np.genfromtxt(WARTHOG / name / "imu.csv", delimiter=",", skip_header=1)
+        w = np.genfromtxt(WARTHOG / name / "wheels.csv", delimiter=",", skip_header=1)
+        fs = 1.0 / float(np.median(np.diff(d[:, 0])))
+        speed = np.interp(d[:, 0], w[:, 0], 0.15 * (np.abs(w[:, 1]) + np.abs(w[:, 2])))
+        terrain = "asphalt" if "asphalt" in name else "grass"
+        for label, mask in (("rest", speed == 0), ("slow", (speed > 0.2) & (speed < 0.8)),
+                            ("fast", speed > 1.0)):  # fmt: skip
+            table.setdefault((terrain, label), []).extend(_windows(d[:, 1:4], mask, fs))
+    f = np.fft.rfftfreq(64, 1.0 / 20.0)
+    for (terrain, label), psd in sorted(table.items()):
+        p = np.mean(psd, axis=0)
+        bands = [np.sqrt(p[(f >= lo) & (f < hi)].sum(axis=0) * f[1]) for lo, hi in SHAKE_BANDS_HZ]
+        text = "  ".join(f"{lo:g}-{hi:g} Hz {np.round(b, 2)}" for (lo, hi), b in
+                         zip(SHAKE_BANDS_HZ, bands, strict=True))  # fmt: skip
+        print(f"{terrain:8} {label:5} ({len(psd)} windows) x,y,z m/s^2 rms: {text}")
+
+
+def _windows(x: np.ndarray, mask: np.ndarray, fs: float, n: int = 64) -> list[np.ndarray]:
+    win = np.hanning(n)
+    scale = 1.0 / (fs * float((win**2).sum()))
+    out, i = [], 0
+    while i + n <= len(x):
+        if mask[i : i + n].all():
+            seg = x[i : i + n] - x[i : i + n].mean(axis=0)
+            p = scale * np.abs(np.fft.rfft(seg * win[:, None], axis=0)) ** 2
+            p[1:-1] *= 2.0
+            out.append(p)
+            i += n // 2
+        else:
+            i += 4
+    return out
+
+
 if __name__ == "__main__":
     args = sys.argv[1:]
     seeds = [1, 2, 3]
     if "--seeds" in args:
         seeds = [int(x) for x in args[args.index("--seeds") + 1].split(",")]
-    parts = [a for a in args if a in ("sim", "warthog")] or ["sim", "warthog"]
+    known = ("sim", "warthog", "rotated", "vibration", "shaking")
+    parts = [a for a in args if a in known] or ["sim", "warthog"]
     if "sim" in parts:
         sim_matrix(seeds)
-    if "warthog" in parts:
-        if WARTHOG.is_dir():
-            warthog()
-        else:
-            print(f"no DRIVE Warthog data at {WARTHOG}: skipped")
+    if "vibration" in parts:
+        vibration(seeds)
+    for part, fn in (
+        ("warthog", warthog),
+        ("rotated", lambda: rotated(seeds)),
+        ("shaking", shaking),
+    ):
+        if part in parts:
+            if WARTHOG.is_dir():
+                fn()
+            else:
+                print(f"no DRIVE Warthog data at {WARTHOG}: {part} skipped")

@@ -51,13 +51,26 @@ def _integrate(t: np.ndarray, ds: np.ndarray, heading: np.ndarray) -> np.ndarray
     return np.column_stack([t, x, y, heading - heading[0]])
 
 
-def gyrodometry(run_dir: Path, rest_margin_s: float = 0.5) -> np.ndarray:
-    """Rows ``t, x, y, yaw`` at the wheel readings, starting at the origin."""
+def gyrodometry(
+    run_dir: Path, rest_margin_s: float = 0.5, start_t: float | None = None
+) -> np.ndarray:
+    """Rows ``t, x, y, yaw`` at the wheel readings, starting at the origin.
+
+    ``start_t``: start there instead (a run that starts moving), with the up direction
+    and gyro bias of the wheel-still stretch around it."""
     meta = json.loads((run_dir / "meta.json").read_text())
     _, imu = read_rows(run_dir / "imu.csv")
     t, d = _wheel_travel(run_dir, meta)
-    first_move = t[1:][np.flatnonzero(np.any(d != 0, axis=1))[0]]
-    rest = imu[:, 0] < first_move - rest_margin_s
+    moves = t[1:][np.any(d != 0, axis=1)]
+    if start_t is None:
+        rest = imu[:, 0] < moves[0] - rest_margin_s
+    else:
+        before, after = moves[moves <= start_t], moves[moves > start_t]
+        lo = before[-1] if len(before) else -np.inf
+        hi = after[0] if len(after) else np.inf
+        rest = (imu[:, 0] > lo + rest_margin_s) & (imu[:, 0] < hi - rest_margin_s)
+        i0 = int(np.searchsorted(t, start_t))  # from the first reading at or after it
+        t, d = t[i0:], d[i0:]
     up = imu[rest, 1:4].mean(axis=0)
     up /= np.linalg.norm(up)
     bias = imu[rest, 4:7].mean(axis=0)
