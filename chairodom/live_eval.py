@@ -6,8 +6,8 @@ starts when the IMU is levelled (at once with a stored calibration, at the
 end of its first rest of 3 s otherwise) and is aligned to the truth there.
 The IMU-only column is computed here from the recorded raw samples with the
 last calibration the IMU service announced (its mounting yaw learnt while
-driving), from the very first sample, so that it is not handicapped by
-starting in motion. The truth is the simulator's
+driving), from where the fused odometry starts (at rest), as the offline
+replay does. The truth is the simulator's
 (shifted to the wall clock the sources played on) or the replayed run's
 ``ground_truth.csv``.
 """
@@ -61,9 +61,10 @@ def estimates_from_recording(path, keys) -> dict[str, np.ndarray]:  # type: igno
         raise DatasetError(f"{path}: no fused odometry recorded")
     if first_wheel is not None:  # the wheel estimate starts at pose 0 at its first reading
         wheel.insert(0, (first_wheel, 0.0, 0.0, 0.0))
-    if cal is not None:
+    if cal is not None:  # from the fused odometry's start, as the offline replay does
         dr, applier = ImuDeadReckoner(), CalibrationApplier(cal)
-        imu = [dr.update(applier.apply(r)) for r in raw]
+        t0 = min(f[0] for f in fused)
+        imu = [dr.update(applier.apply(r)) for r in raw if r.t >= t0]
     return {k: np.array(sorted(v)) for k, v in (("encoder", wheel), ("imu", imu), ("fused", fused))}
 
 

@@ -27,7 +27,7 @@ import zenoh
 
 from chairodom.bus import BusOptions, Health, Keys, StopFlag, open_session, publisher
 from chairodom.calibration_store import load_calibration
-from chairodom.common.errors import DecodeError
+from chairodom.common.errors import CalibrationError, DecodeError
 from chairodom.common.merge import TimeMerger
 from chairodom.common.messages import (
     SCHEMA_VERSION,
@@ -165,6 +165,7 @@ class _Loop:
         self.stamps: dict[str, StampGuard] = {}  # stream -> its stamps so far
         self.ending: dict[str, float] = {}  # stream -> when its source said done or went
         self.filled = 0  # samples lost on the way, taken from the sources' histories
+        self.notes: dict[str, str] = {}  # what each source last said it is doing
         for c in cals:
             self._calibration(c)
 
@@ -217,6 +218,8 @@ class _Loop:
             self._calibration(decode(payload, ImuCalibration))
         elif kind == "health":
             h = decode(payload, StageHealth)
+            if h.note:
+                self.notes[h.service] = h.note
             if h.status == "done":  # both end the stream once its data in flight have come
                 self.ending.setdefault(self.sources[h.service], now)
         elif kind == "gone":
@@ -380,11 +383,16 @@ class _Loop:
         ended = all(m.ended(s) for s in self.sources.values())
         done = self.o.exit_when_done and ended and not len(m) and idle  # nothing left to take
         if self.stage is None:
+            waiting = "waiting for the calibration of IMU " + ",".join(self._missing())
+            if self.o.exit_when_done and ended and idle:
+                said = "; ".join(f"{k}: {v}" for k, v in sorted(self.notes.items()))
+                raise CalibrationError(
+                    f"the run ended before any IMU calibration came ({said or waiting}): "
+                    "nothing was fused; give a stored calibration (--calibration FILE)"
+                )
             if self.health.due():
                 self.health.report(
-                    {"pending": len(self.pending)},
-                    status="calibrating",
-                    last_error="waiting for the calibration of IMU " + ",".join(self._missing()),
+                    {"pending": len(self.pending)}, status="calibrating", last_error=waiting
                 )
             return False
         if done or self.health.due():
