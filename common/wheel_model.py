@@ -51,7 +51,7 @@ class WheelModelConfig:
     fit_window_s: float = 0.5  # a least-squares row: this much driving
     memory_s: float = 600.0  # forgetting time constant, in seconds of fitted driving
     prior_turn_m: float = 0.05  # prior weight of the nominal track: one window of this
-    prior_straight_m: float = 0.1  # ... and of equal radii: one window of this travel
+    prior_straight_m: float = 1.0  # ... and of equal radii: one window of this travel
     prior_rel: float = 1.0  # how far off the nominal track may be in turns (skid: B 2x)
     turn_min_rad: float = 0.05  # a window turning more counts towards ready_turn_rad
     ready_turn_rad: float = 1.5  # heading change seen before the model is trusted

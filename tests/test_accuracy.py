@@ -19,13 +19,11 @@ SELF_CAL = (
     "updates before the first push, and it fuses the first drive-off without the forward "
     "acceleration until the mounting yaw is known (10-15 s in)"
 )
-SLIP = (
-    "the slip monitor's early choices on this skid-steer: a straight drive flagged as an "
-    "8-12 s slip (the wheel model's asymmetry, learnt from a single short drive-off, says "
-    "the equal wheels turn), whose travel comes from one wheel and the gyro times the 1.8 m "
-    "effective track; which wheel is trusted flips with the smallest change of the state "
-    "before it (the fusion starting 30 s later, a bias a few 1e-6 rad/s off), moving the "
-    "path by up to 0.9 m"
+START = (
+    "the fusion now starts at the end of the IMU's first rest (30 s into this long one) "
+    "instead of at the first sample, so the first seconds' gyro transient no longer turns "
+    "the heading by a few mrad before the drive, a turn that happened to help this run "
+    "(the trajectories differ by at most 6 cm; the old code started 30 s late does the same)"
 )
 MISSES = {
     ("sim", 1, "ape"): "APE 14 % above gyrodometry (0.050 vs 0.044 m; 0.048 with the learnt "
@@ -39,13 +37,10 @@ MISSES = {
     "the wheels-only error (0.36 m) is too small for a 90 % margin (needs a scale calibration)",
     ("sim", 5, "end"): "wheels-only error is only 0.32 m on this draw (effective track near "
     "nominal); 6 cm fused, from the +0.28 % gyro scale error",
-    ("warthog", "asphalt-2024-9-25-12h8s57", "ape"): "7 % above gyrodometry (0.536 vs "
-    "0.500 m; 0.510 before the self-calibration): " + SLIP,
-    ("warthog", "grass-2024-7-29-14h46s15", "ape"): "15 % above gyrodometry (1.275 vs 1.104 "
-    "m; 1.090 before the self-calibration): " + SLIP,
-    ("warthog", "grass-2024-8-8-15h56s39", "ape"): "35 % above gyrodometry (0.909 vs 0.675 "
-    "m; 0.543 before the self-calibration, 0.549 with the same calibration fused from the "
-    "first sample): " + SLIP,
+    ("warthog", "asphalt-2024-9-25-12h8s57", "ape"): "8 % above gyrodometry (0.539 vs "
+    "0.500 m; 0.510 before): " + START,
+    ("warthog", "grass-2024-7-29-14h46s15", "ape"): "15 % above gyrodometry (1.269 vs 1.104 "
+    "m; 1.090 before): " + START,
     ("warthog", "grass-2024-8-8-16h19s23", "end"): "wheels-only end error is small by "
     "cancellation (10.5 m, APE 16.9 m); the fused 1.9 m over 269 m (0.7 %) is set by the "
     "wheels' distance scale (-1.4 %) and the gyro scale, which nothing here observes",
@@ -96,8 +91,7 @@ def test_warthog_fused_end_error_90pct_below_wheels(name: str) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="median 0.95 (0.76 before the self-calibration): three runs flipped by the slip "
-    "monitor's early choices on this skid-steer (" + SLIP + ")",
+    reason="median 0.93 (0.76 before): on five runs " + START,
 )
 def test_warthog_median_ape_well_below_gyrodometry() -> None:
     """Not one run by luck: across all ten, the fusion beats gyrodometry clearly."""
