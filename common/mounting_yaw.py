@@ -12,12 +12,12 @@ varying offset (gravity leaking in through a tilt carried slightly wrong, a
 residual accelerometer bias), ``n``: noise, mostly the frame's vibration.
 
 **With wheels** (their odometer gives ``alpha`` and ``v``, the gyro ``w``)
-this is a linear regression of ``a_h`` on ``x = [alpha, v w, dw/dt, w^2]``
-with a free 2D coefficient for each: ``beta`` is the direction of
-``alpha``'s, ``atan2(b_y, b_x)``; the other three soak up the turns (the
-centripetal and tangential accelerations of the lever arm, the lateral one,
-whatever side slip turns it by), so that speed changes *in* turns and arcs
-count too, and no turn leaves a trace. Every speed change counts, speeding
+this is a linear regression of ``a_h`` on ``x = [alpha, v w, dw/dt, w^2,
+alpha w]`` with a free 2D coefficient for each: ``beta`` is the direction of
+``alpha``'s, ``atan2(b_y, b_x)``; the other four soak up the turns (the
+lateral acceleration, the centripetal and tangential ones of the lever arm,
+the angle a side slip turns a speed change by in a turn), so that speed
+changes *in* turns and arcs count too, and no turn leaves a trace. Every speed change counts, speeding
 up and braking alike, weighted by its strength (``alpha^2`` in the normal
 equations). **Without wheels** (an IMU on its own, the guided calibration)
 nothing says when the chair speeds up: the regressor is ``a_h`` itself along
@@ -82,6 +82,7 @@ class MountingYawConfig:
     known_sigma_rad: float = math.radians(1.0)
     min_n_eff: float = 3.5
     min_evidence_s: float = 2.0
+    solve_every: int = 5  # blocks between solutions (the residuals use the latest)
     evidence_ref_m_s2: float = 0.2
     push_m_s2: float = 0.05  # without wheels: the first push this strong sets the sign
 
@@ -218,9 +219,14 @@ class MountingYaw:
         x = tuple(f[i] - m[i] for i in range(2, 7))
         if self._fit.add(y, x):
             self.blocks += 1
-            self.beta, var, self.n_eff = self._fit.solve(self._k_white)
-            inflate = self.n_eff / (self.n_eff - 1.5) if self.n_eff > 2.0 else math.inf
-            self.sigma = math.sqrt(var * inflate) if math.isfinite(inflate) else math.inf
+            if self.blocks % c.solve_every == 0 or not math.isfinite(self.sigma):
+                self.solve()
+
+    def solve(self) -> None:
+        """Bring ``beta``, ``sigma`` and ``n_eff`` up to date with every block so far."""
+        if self.blocks == 0:
+            return
+        self.beta, self.sigma, self.n_eff = self._fit.solve(self._k_white)
 
     # -- output ---------------------------------------------------------------------
     @property
@@ -256,6 +262,14 @@ class MountingYaw:
         )
 
 
+def _sigma(var: float, n_eff: float) -> float:
+    """The 1-sigma of an estimate of variance ``var`` from ``n_eff`` independent samples,
+    inflated for few of them (``n / (n - 1.5)``; infinite below 2)."""
+    if not (n_eff > 2.0 and math.isfinite(var)):
+        return math.inf
+    return math.sqrt(var * n_eff / (n_eff - 1.5))
+
+
 class _Lagged:
     """The residual's autocorrelation over a few lags (Bartlett weights), for the factor
     by which correlated samples count for less."""
@@ -287,18 +301,20 @@ class _Lagged:
 
 
 class _Regression:
-    """``a_h`` on ``[alpha, v w, dw/dt, w^2]``, 2D coefficients; ``beta`` from alpha's."""
+    """``a_h`` on ``[alpha, v w, dw/dt, w^2, alpha w]``, 2D coefficients; ``beta`` from
+    alpha's."""
 
     def __init__(self, lags: int) -> None:
-        self.A = np.zeros((5, 5))  # X^T X
-        self.C = np.zeros((5, 2))  # X^T Y
+        self._A = [[0.0] * 5 for _ in range(5)]  # X^T X (upper triangle)
+        self._C = [[0.0, 0.0] for _ in range(5)]  # X^T Y
+        self._S = [0.0, 0.0, 0.0]  # Y^T Y (xx, xy, yy)
+        self._Bn: list[float] | None = None  # B n_perp: the residual's coefficients
         # A weak prior on the nuisance coefficients (each within about 1: a lever arm of
         # a metre, a unit lateral axis, a slip angle of a radian per rad/s), against a
         # block noise of 0.05 m/s^2: a route that never excites one (in-place turns only:
         # no v w) leaves its coefficient at 0 instead of an ill-posed guess.
         self._prior = np.diag([1e-12, 0.05**2, 0.05**2, 0.05**2, 0.05**2])
-        self.Syy = np.zeros((2, 2))
-        self.B: np.ndarray | None = None  # the coefficients (4 x 2)
+        self.B: np.ndarray | None = None  # the coefficients (5 x 2)
         self.n_perp = (0.0, 1.0)
         self.count = 0
         self.aa = 0.0
@@ -311,22 +327,37 @@ class _Regression:
         self._lag.gap()
 
     def add(self, y: tuple[float, float], x: tuple[float, ...]) -> bool:
-        xv, yv = np.array(x), np.array(y)
-        if self.B is not None:  # the residual of the fit so far: its autocorrelation
-            e = yv - self.B.T @ xv
-            self._lag.add(float(e[0] * self.n_perp[0] + e[1] * self.n_perp[1]))
-        self.A += np.outer(xv, xv)
-        self.C += np.outer(xv, yv)
-        self.Syy += np.outer(yv, yv)
+        # Plain floats: numpy's per-call cost dominates at this size (5 x 5).
+        y0, y1 = y
+        if self._Bn is not None:  # the residual of the fit so far: its autocorrelation
+            r = y0 * self.n_perp[0] + y1 * self.n_perp[1]
+            for xi, bn in zip(x, self._Bn, strict=True):
+                r -= xi * bn
+            self._lag.add(r)
+        A, C = self._A, self._C
+        for i, xi in enumerate(x):
+            row = A[i]
+            for k in range(i, 5):
+                row[k] += xi * x[k]
+            C[i][0] += xi * y0
+            C[i][1] += xi * y1
+        S = self._S
+        S[0] += y0 * y0
+        S[1] += y0 * y1
+        S[2] += y1 * y1
         self.count += 1
         self.aa += x[0] * x[0]
         self.aaaa += x[0] ** 4
         return self.aa > 0.0
 
     def solve(self, k_white: float) -> tuple[float, float, float]:
-        """``(beta, var(beta), n_eff)``."""
-        A_inv = np.linalg.inv(self.A + self._prior)
-        B = self.B = A_inv @ self.C
+        """``(beta, sigma(beta), n_eff)``."""
+        A = np.array(self._A)
+        A = np.triu(A) + np.triu(A, 1).T
+        C = np.array(self._C)
+        Syy = np.array([[self._S[0], self._S[1]], [self._S[1], self._S[2]]])
+        A_inv = np.linalg.inv(A + self._prior)
+        B = self.B = A_inv @ C
         bx, by = float(B[0, 0]), float(B[0, 1])
         norm2 = bx * bx + by * by
         beta = math.atan2(by, bx)
@@ -334,16 +365,17 @@ class _Regression:
         self.n_perp = (float(n[0]), float(n[1]))
         # The residual across the forward axis: its sum of squares from the moments, exactly.
         Bn = B @ n
-        rr = float(n @ self.Syy @ n - 2.0 * (self.C @ n) @ Bn + Bn @ self.A @ Bn)
-        s_r2 = max(rr, 0.0) / max(self.count - 5, 1)
+        self._Bn = Bn.tolist()
+        rr = float(n @ Syy @ n - 2.0 * (C @ n) @ Bn + Bn @ A @ Bn) / max(self.count - 5, 1)
         factor = self._lag.factor(k_white)
-        var = s_r2 * float(A_inv[0, 0]) * factor / norm2 if norm2 > 0 else math.inf
-        total = float(np.trace(self.Syy))
-        residual = total - float(np.trace(self.C.T @ B))
+        var = max(rr, 0.0) * float(A_inv[0, 0]) * factor / norm2 if norm2 > 0 else math.inf
+        total = float(np.trace(Syy))
+        residual = total - float(np.trace(C.T @ B))
         self.gain = math.sqrt(norm2)
         self.explained = max(0.0, 1.0 - max(residual, 0.0) / total) if total > 0 else 0.0
         n_w = self.aa * self.aa / self.aaaa if self.aaaa > 0 else 0.0
-        return beta, var, n_w / factor
+        n_eff = n_w / factor
+        return beta, _sigma(var, n_eff), n_eff
 
 
 class _PushAxis:
@@ -394,4 +426,4 @@ class _PushAxis:
         factor = self._lag.factor(k_white)
         var = lo / max(self.count - 1, 1) / hi * factor if hi > 0 else math.inf
         n_w = self.aa * self.aa / self.aaaa if self.aaaa > 0 else 0.0
-        return self.beta, var, n_w / factor
+        return self.beta, _sigma(var, n_w / factor), n_w / factor

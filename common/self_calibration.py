@@ -110,7 +110,7 @@ class _Floor:
 class _Block:
     """Sums of one block's samples: raw (for rest) and levelled (for the yaw)."""
 
-    __slots__ = ("a", "aa", "g", "gg", "h", "lev", "n", "raw", "t0", "up")
+    __slots__ = ("a", "aa", "g", "gg", "h", "lev", "n", "t0", "up")
 
     def __init__(self, t0: float) -> None:
         self.t0 = t0
@@ -120,24 +120,51 @@ class _Block:
         self.g = [0.0, 0.0, 0.0]
         self.gg = [0.0, 0.0, 0.0]
         self.lev = 0  # samples levelled (after the rest calibration)
-        self.h = [0.0, 0.0]  # levelled horizontal specific force, summed
-        self.up = 0.0  # rate about the up axis, summed
-        self.raw: list[tuple[float, Vec3, Vec3]] | None = []  # the samples, until levelled
+        self.h = [0.0, 0.0]  # levelled horizontal specific force, its mean
+        self.up = 0.0  # rate about the up axis, its mean
 
-    def stds(self, blocks: list[_Block]) -> tuple[float, float]:
-        """Gyro and accelerometer standard deviations (norm over axes) of ``blocks``."""
-        n = sum(b.n for b in blocks)
+
+def _rotated(u: Vec3, w: Vec3, dt: float) -> Vec3:
+    """``u`` turned by the rotation vector ``w dt`` (Rodrigues)."""
+    wx, wy, wz = w[0] * dt, w[1] * dt, w[2] * dt
+    a = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if a < 1e-12:
+        return u
+    kx, ky, kz = wx / a, wy / a, wz / a
+    c, s = math.cos(a), math.sin(a)
+    dot = kx * u[0] + ky * u[1] + kz * u[2]
+    cx, cy, cz = ky * u[2] - kz * u[1], kz * u[0] - kx * u[2], kx * u[1] - ky * u[0]
+    return (
+        u[0] * c + cx * s + kx * dot * (1.0 - c),
+        u[1] * c + cy * s + ky * dot * (1.0 - c),
+        u[2] * c + cz * s + kz * dot * (1.0 - c),
+    )
+
+
+class _Window:
+    """The sums of a few blocks: their count, means and standard deviations."""
+
+    __slots__ = ("a", "g", "n", "sa", "sg")
+
+    def __init__(self, blocks: list[_Block]) -> None:
+        n = 0
+        a, aa, g, gg = [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
+        for b in blocks:
+            n += b.n
+            for k in range(3):
+                a[k] += b.a[k]
+                aa[k] += b.aa[k]
+                g[k] += b.g[k]
+                gg[k] += b.gg[k]
+        self.n = n
         if n < 2:
-            return math.inf, math.inf
-        out = []
-        for s1, s2 in (("g", "gg"), ("a", "aa")):
-            var = 0.0
-            for ax in range(3):
-                m1 = sum(getattr(b, s1)[ax] for b in blocks) / n
-                m2 = sum(getattr(b, s2)[ax] for b in blocks) / n
-                var += max(m2 - m1 * m1, 0.0)
-            out.append(math.sqrt(var))
-        return out[0], out[1]
+            self.a = self.g = (0.0, 0.0, 0.0)
+            self.sa = self.sg = math.inf
+            return
+        self.a = tuple(x / n for x in a)
+        self.g = tuple(x / n for x in g)
+        self.sa = math.sqrt(sum(max(aa[k] / n - self.a[k] ** 2, 0.0) for k in range(3)))
+        self.sg = math.sqrt(sum(max(gg[k] / n - self.g[k] ** 2, 0.0) for k in range(3)))
 
 
 class ImuSelfCalibration:
@@ -168,6 +195,7 @@ class ImuSelfCalibration:
         self._moved: deque[tuple[float, float]] = deque()  # (t, dt) of readings that moved
         self._cover = -math.inf if wheels else math.inf  # the wheels' latest stamp
         self._seg: list[_Block] = []  # the still blocks of the current rest
+        self._seg_sum = [0, [0.0] * 3, [0.0] * 3]  # their samples, acc and gyro summed
         self._refused = ""  # why a rest was not taken
         # The rest calibration, once found.
         self.rest: tuple[float, float, int] | None = None  # t0, t1, samples
@@ -181,8 +209,6 @@ class ImuSelfCalibration:
         self._turned = 0.0  # the angle turned about up since then (rad)
         self._s_g2 = 0.0  # the rest's gyro noise variance per axis and sample ((rad/s)^2)
         self._dt = 0.01  # the mean sample period (s)
-        self._prev_w: Vec3 | None = None
-        self._prev_t = 0.0
         self._quality: dict[str, float | int] = {}
         self.t_rest = math.nan  # when the rest calibration was found (s, stream time)
         self.t_known = math.nan  # when the yaw became known
@@ -224,6 +250,8 @@ class ImuSelfCalibration:
             self._cur = _Block(t)
         b = self._cur
         while t >= b.t0 + c.block_s:  # type: ignore[union-attr]
+            if self._R is not None:
+                self._level(b)  # type: ignore[arg-type]
             self._closed.append(b)  # type: ignore[arg-type]
             b = self._cur = _Block(b.t0 + c.block_s)  # type: ignore[union-attr]
         self.t_last = t
@@ -246,51 +274,46 @@ class ImuSelfCalibration:
         s[0] += gx * gx
         s[1] += gy * gy
         s[2] += gz * gz
-        if self._R is not None:
-            self._level(b, t, acc, gyro)
-        elif b.raw is not None and self.rest is None:
-            b.raw.append((t, acc, gyro))  # to be levelled once the rest is in
         if self._closed:
             self._decide()
 
-    def _level(self, b: _Block, t: float, acc: Vec3, gyro: Vec3) -> None:
-        """Carry the up direction and add the sample's levelled values to its block."""
+    def _level(self, b: _Block) -> None:
+        """The block's levelled horizontal specific force and rate about up, from its
+        means; the up direction carried through it by the gyro (the block's mean rate,
+        a rotation exact for a constant rate)."""
+        if b.n == 0:
+            return
+        k = 1.0 / b.n
         bg, ba, R = self._bg, self._ba, self._R
-        w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
-        ux, uy, uz = self._u
+        w = (b.g[0] * k - bg[0], b.g[1] * k - bg[1], b.g[2] * k - bg[2])
+        a = (b.a[0] * k - ba[0], b.a[1] * k - ba[1], b.a[2] * k - ba[2])
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R  # type: ignore[misc]
         w_up = r20 * w[0] + r21 * w[1] + r22 * w[2]
-        if self._prev_w is not None:
-            dt = t - self._prev_t
-            self._turned += abs(w_up) * dt
-            p = self._prev_w
-            wx, wy, wz = 0.5 * (w[0] + p[0]), 0.5 * (w[1] + p[1]), 0.5 * (w[2] + p[2])
-            nx = ux - (wy * uz - wz * uy) * dt
-            ny = uy - (wz * ux - wx * uz) * dt
-            nz = uz - (wx * uy - wy * ux) * dt
-            k = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
-            ux, uy, uz = nx * k, ny * k, nz * k
-            self._u = (ux, uy, uz)
-        self._prev_w, self._prev_t = w, t
+        T = self.cfg.block_s
+        self._turned += abs(w_up) * T
+        u_start = self._u
+        u_end = _rotated(u_start, w, -T)  # du/dt = -w x u
+        self._u = u_end
+        ux, uy, uz = u_start[0] + u_end[0], u_start[1] + u_end[1], u_start[2] + u_end[2]
         # The carried change, shrunk unless it stands above what the gyro's errors make
         # and what carrying the accelerometer's up (tilted by its bias) about the true
         # vertical in a turn makes.
         u0 = self._u0
-        dx, dy, dz = ux - u0[0], uy - u0[1], uz - u0[2]
+        n = math.sqrt(ux * ux + uy * uy + uz * uz)
+        dx, dy, dz = ux / n - u0[0], uy / n - u0[1], uz / n - u0[2]
         d2 = dx * dx + dy * dy + dz * dz
-        tau = t - self._t_u0
+        tau = b.t0 + 0.5 * T - self._t_u0
         var = self._s_g2 * (self._dt * tau + tau * tau / self.rest[2])  # type: ignore[index]
         var += (self.cfg.acc_tilt_offset_rad * self._turned) ** 2
         keep = 1.0 - 9.0 * var / d2 if d2 > 9.0 * var else 0.0
         ux, uy, uz = u0[0] + keep * dx, u0[1] + keep * dy, u0[2] + keep * dz
-        k = 1.0 / math.sqrt(ux * ux + uy * uy + uz * uz)
-        ux, uy, uz = ux * k, uy * k, uz * k
-        g = self.g
-        lx, ly, lz = acc[0] - ba[0] - g * ux, acc[1] - ba[1] - g * uy, acc[2] - ba[2] - g * uz
-        b.h[0] += r00 * lx + r01 * ly + r02 * lz
-        b.h[1] += r10 * lx + r11 * ly + r12 * lz
-        b.up += w_up
-        b.lev += 1
+        n = math.sqrt(ux * ux + uy * uy + uz * uz)
+        g = self.g / n
+        lx, ly, lz = a[0] - g * ux, a[1] - g * uy, a[2] - g * uz
+        b.h[0] = r00 * lx + r01 * ly + r02 * lz
+        b.h[1] = r10 * lx + r11 * ly + r12 * lz
+        b.up = w_up
+        b.lev = b.n
 
     # -- decisions, block by block ----------------------------------------------------
     def _decide(self) -> None:
@@ -310,7 +333,8 @@ class ImuSelfCalibration:
 
     def _still(self, j: _Block, window: list[_Block]) -> bool:
         c = self.cfg
-        sg, sa = j.stds(window)
+        w = _Window(window)
+        sg, sa = w.sg, w.sa
         if math.isfinite(sg):
             self._floor_g.add(sg)
             self._floor_a.add(sa)
@@ -322,40 +346,48 @@ class ImuSelfCalibration:
         a_thr = min(max(c.k_noise * self._floor_a.value(), lo_a), hi_a)
         if not (sg < g_thr and sa < a_thr):
             return False
-        if self._shifted(window, sg, sa):
+        if self._shifted(w):
             return False
-        if self.rest is not None and not self._no_turn(window):
+        if self.rest is not None and not self._no_turn(w):
             return False
         lo = window[0].t0 - c.wheel_margin_s
         hi = window[-1].t0 + c.block_s + c.wheel_margin_s
         return not any(t > lo and t - dt < hi for t, dt in self._moved)
 
-    def _shifted(self, window: list[_Block], sg: float, sa: float) -> bool:
+    def _shifted(self, w: _Window) -> bool:
         """A steady push is as quiet as a rest (a constant acceleration has no spread):
         the window's mean must not have moved away from the rest's so far."""
-        seg = self._seg
-        if len(seg) < 2 * self._half:
+        if len(self._seg) < 2 * self._half:
             return False
         c = self.cfg
-        n_w, n_s = sum(b.n for b in window), sum(b.n for b in seg)
-        for name, spread, floor in (("a", sa, c.acc_shift_m_s2), ("g", sg, c.gyro_shift_rad_s)):
-            d2 = 0.0
-            for k in range(3):
-                mw = sum(getattr(b, name)[k] for b in window) / n_w
-                ms = sum(getattr(b, name)[k] for b in seg) / n_s
-                d2 += (mw - ms) ** 2
-            if d2 > max(floor, 4.0 * spread / math.sqrt(n_w)) ** 2:
+        n_s, sum_a, sum_g = self._seg_sum
+        for mean, total, spread, floor in (
+            (w.a, sum_a, w.sa, c.acc_shift_m_s2),
+            (w.g, sum_g, w.sg, c.gyro_shift_rad_s),
+        ):
+            d2 = sum((mean[k] - total[k] / n_s) ** 2 for k in range(3))  # type: ignore[index, operator]
+            if d2 > max(floor, 4.0 * spread / math.sqrt(w.n)) ** 2:
                 return True
         return False
 
-    def _no_turn(self, window: list[_Block]) -> bool:
+    def _seg_clear(self) -> None:
+        self._seg = []
+        self._seg_sum = [0, [0.0] * 3, [0.0] * 3]
+
+    def _seg_add(self, j: _Block) -> None:
+        self._seg.append(j)
+        n, a, g = self._seg_sum
+        self._seg_sum[0] = n + j.n  # type: ignore[operator]
+        for k in range(3):
+            a[k] += j.a[k]  # type: ignore[index]
+            g[k] += j.g[k]  # type: ignore[index]
+
+    def _no_turn(self, w: _Window) -> bool:
         """Once the bias is known: a steady turn is as quiet as a rest (its rate and its
         centripetal acceleration are constant), but its mean rate is not the bias."""
-        n = sum(b.n for b in window)
         bg = self._bg
-        mean = [sum(b.g[k] for b in window) / n - bg[k] for k in range(3)]
-        rate = math.sqrt(mean[0] ** 2 + mean[1] ** 2 + mean[2] ** 2)
-        return rate < max(self.cfg.rest_rate_rad_s, 4.0 * math.sqrt(3.0 * self._s_g2 / n))
+        rate = math.sqrt(sum((w.g[k] - bg[k]) ** 2 for k in range(3)))
+        return rate < max(self.cfg.rest_rate_rad_s, 4.0 * math.sqrt(3.0 * self._s_g2 / w.n))
 
     def _rest_step(self, j: _Block, window: list[_Block]) -> None:
         """The first rest is taken whole, when it ends (or once it has lasted ``max_rest_s``:
@@ -363,9 +395,9 @@ class ImuSelfCalibration:
         if not self._still(j, window):
             if self.rest is None and self._span() >= self.cfg.min_rest_s:
                 self._calibrate_rest(self._seg, j)
-            self._seg = []
+            self._seg_clear()
             return
-        self._seg.append(j)
+        self._seg_add(j)
         span = self._span()
         if self.rest is None:
             self.note = (
@@ -375,8 +407,8 @@ class ImuSelfCalibration:
             if span >= self.cfg.max_rest_s:
                 self._calibrate_rest(self._seg, None)
         elif span >= self.cfg.rerest_s:
-            n = sum(b.n for b in self._seg)
-            a = [sum(b.a[k] for b in self._seg) / n for k in range(3)]
+            n, total, _ = self._seg_sum
+            a = [total[k] / n for k in range(3)]  # type: ignore[index, operator]
             norm = math.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2)
             if abs(norm - self.g) < self.cfg.gravity_tolerance * self.g:
                 self._u = self._u0 = (a[0] / norm, a[1] / norm, a[2] / norm)
@@ -401,7 +433,7 @@ class ImuSelfCalibration:
                 f"g={self.g:g}: wrong accelerometer scale or units"
             )
             self.note = "waiting for a rest" + self._refused
-            self._seg = []
+            self._seg_clear()
             return
         up = a / norm
         t0, t1 = seg[0].t0, seg[-1].t0 + self.cfg.block_s
@@ -433,13 +465,8 @@ class ImuSelfCalibration:
             # own levelling, exactly), so that the first push is seen as a change from rest.
             for _ in seg[-round(self.cfg.yaw.turn_guard_s / self.cfg.block_s) :]:
                 self.yaw.add((0.0, 0.0), 0.0, 0.0, 0.0)
-            later = [moving] if moving is not None else []
-            for b in [*later, *self._closed, self._cur]:
-                for t, acc, gyro in b.raw or ():  # type: ignore[union-attr]
-                    self._level(b, t, acc, gyro)  # type: ignore[arg-type]
-        for b in (*self._closed, self._cur, *([moving] if moving else [])):
-            if b is not None:
-                b.raw = None
+            for b in [*([moving] if moving is not None else []), *self._closed]:
+                self._level(b)  # the closed blocks after the rest (the open one, later)
         self._changed()
 
     def _yaw_step(self, j: _Block) -> None:
@@ -451,10 +478,10 @@ class ImuSelfCalibration:
             if j.n == 0 or not self._seg or self._seg[-1] is not j:
                 self.yaw.add((0.0, 0.0), math.inf, 0.0)  # a gap: it breaks the stretch
                 return
-            # Still, but before the rest calibration came (no levelled sums): at rest.
+            # Still, but before the rest calibration came (not levelled): at rest.
             h, up = (0.0, 0.0), 0.0
         else:
-            h, up = (j.h[0] / j.lev, j.h[1] / j.lev), j.up / j.lev
+            h, up = (j.h[0], j.h[1]), j.up
         if self.wheels:
             alpha, v = self._wheel_motion(j.t0 + 0.5 * self.cfg.block_s)
             self.yaw.add(h, up, alpha, v)
@@ -513,6 +540,7 @@ class ImuSelfCalibration:
 
     def adopt(self) -> None:
         """Put the latest yaw estimate in use now, known or not (the end of a recording)."""
+        self.yaw.solve()
         if self.rest is not None and self.known_q is None and self.yaw.beta != self._applied_beta:
             self._changed()
 

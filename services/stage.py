@@ -17,6 +17,7 @@ class StageCounts:
         self.name = name
         self.c: Counter[str] = Counter()
         self.last_error = ""
+        self._rejected = 0
 
     def received(self) -> None:
         self.c["received"] += 1
@@ -28,6 +29,7 @@ class StageCounts:
         """Count a rejected input; logged the first time for each reason, then every 1000th."""
         key = f"rejected_{reason}"
         self.c[key] += 1
+        self._rejected += 1
         self.last_error = f"{reason}: {detail}" if detail else reason
         n = self.c[key]
         if n == 1 or not n % 1000:
@@ -35,7 +37,7 @@ class StageCounts:
 
     @property
     def rejected(self) -> int:
-        return sum(v for k, v in self.c.items() if k.startswith("rejected_"))
+        return self._rejected
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.c)
