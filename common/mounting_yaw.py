@@ -17,14 +17,14 @@ alpha w]`` with a free 2D coefficient for each: ``beta`` is the direction of
 ``alpha``'s, ``atan2(b_y, b_x)``; the other four soak up the turns (the
 lateral acceleration, the centripetal and tangential ones of the lever arm,
 the angle a side slip turns a speed change by in a turn), so that speed
-changes *in* turns and arcs count too, and no turn leaves a trace. Every speed change counts, speeding
-up and braking alike, weighted by its strength (``alpha^2`` in the normal
-equations). **Without wheels** (an IMU on its own, the guided calibration)
-nothing says when the chair speeds up: the regressor is ``a_h`` itself along
-the current axis, on straight stretches only (a block counts if nothing
-within ``turn_guard_s`` before it turned faster than
-``max_turn_rate_rad_s``): the principal axis of ``a_h``, signed by the first
-push after the rest, which must be forward.
+changes *in* turns and arcs count too, and no turn leaves a trace. Every
+speed change counts, speeding up and braking alike, weighted by its strength
+(``alpha^2`` in the normal equations). **Without wheels** (an IMU on its
+own, the guided calibration) nothing says when the chair speeds up: the
+regressor is ``a_h`` itself along the current axis, on straight stretches
+only (a block counts if nothing within ``turn_guard_s`` before it turned
+faster than ``max_turn_rate_rad_s``): the principal axis of ``a_h``, signed
+by the first push after the rest, which must be forward.
 
 * **Band limit.** A chair's drive changes speed over a second or more, its
   frame vibrates at 1-8 Hz (measured on the DRIVE Warthog runs: 0.3-0.7 m/s^2
