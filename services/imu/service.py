@@ -116,7 +116,10 @@ class _Imu:
         self.first_t: float | None = None
         self.pub_raw = publisher(session, keys.raw_imu(o.imu), lossless=o.source.lossless)
         self.pub_imu = publisher(session, keys.imu(o.imu), lossless=o.source.lossless)
-        self.pub_cal = publisher(session, keys.calibration(o.imu), lossless=True)
+        # Announced at the rest and again as the yaw is refined, mid-run: a blocking put
+        # behind a slow laptop would stall this stream (a fusion that misses one asks the
+        # queryable below every 2 s until it has a calibration).
+        self.pub_cal = publisher(session, keys.calibration(o.imu), lossless=o.source.lossless)
         self.history: History | None = None  # what it published lately, for a restart
         self.cal_key = keys.calibration(o.imu)
         self.current: ImuCalibration | None = cal
