@@ -244,6 +244,7 @@ def _fusion(args: argparse.Namespace) -> int:
             max_wait_s=wait,
             exit_when_done=args.exit_when_done,
             state=args.state,
+            source_timeout_s=args.source_timeout,
         )
     )
 
@@ -564,6 +565,14 @@ def _parser() -> argparse.ArgumentParser:
         help="how long a sample waits for the other stream (none: until it comes)",
     )
     sp.add_argument("--exit-when-done", action="store_true", help="exit when both sources end")
+    sp.add_argument(
+        "--source-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="how long a source that vanished is waited for before its stream counts as cut "
+        "short (a finite run then fails)",
+    )
     sp.add_argument(
         "--state",
         type=Path,

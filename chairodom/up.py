@@ -5,10 +5,14 @@ recorder, then, once those are alive on the bus, the IMU and encoder
 services; when both have loaded their data (their liveliness tokens are up)
 it sends them one start time on ``control/start``. A finite run (a replay, or a simulated
 chair driving a fixed number of laps) ends when the sources are done and the
-fusion has drained, and fails if any of them dies; a live one runs until
-Ctrl-C/SIGTERM, and a service that dies is restarted (a few times, with
-back-off). On the way out every child gets SIGTERM, then SIGKILL if it does not
-go within 5 s; the router goes last.
+fusion has drained, and fails if a source or the recorder dies (what they
+published is gone); a live one runs until Ctrl-C/SIGTERM, and a service that
+dies is restarted (a few times, with back-off). The fusion is restarted in a
+finite run too: it resumes from its checkpoint (a file of the run's own unless
+``--state`` names one) and the sources' histories, so nothing is lost. Exit 2,
+a clear error of the data (no calibration, a source cut short), is final.
+On the way out every child gets SIGTERM, then SIGKILL if it does not go within
+5 s; the router goes last.
 
 Each child's stderr comes through a pipe and is copied on to ours line by line,
 unchanged; its last lines are kept, so that whenever a child fails (it exits while
@@ -29,6 +33,7 @@ from collections import deque
 from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from tempfile import TemporaryDirectory
 from typing import IO
 
 from chairodom.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag, open_session
@@ -315,6 +320,9 @@ def run_up(o: UpOptions) -> UpResult:
     cal = ["--calibration", str(o.calibration)] if o.calibration else []
     x = o.extra_args
     order: list[str] = []
+    scratch = ExitStack()
+    if finite and o.state is None:  # a killed fusion resumes from it, as in a live run
+        o = replace(o, state=Path(scratch.enter_context(TemporaryDirectory())) / "state.json")
     start_at = None
     failure: str | None = None  # why a run that had started failed
     try:
@@ -384,6 +392,7 @@ def run_up(o: UpOptions) -> UpResult:
         sup.stop([n for n in reversed(order) if n != "router"])
         sup.stop(["router"])
         sup.drain()
+        scratch.close()
         if failure:  # after the children's last words, so that it is the final line
             log.error("%s", failure)
 
@@ -408,8 +417,8 @@ def _supervise(
                 c.finished = True
                 log.info("%s finished", c.name)
                 continue
-            if finite:
-                # Messages of a finite run are gone once published: a restart cannot redo it.
+            if finite and (c.name != "fusion" or code == 2):
+                # A source's messages are gone once published: a restart cannot redo them.
                 return 1, c.failed(" during the run, which is incomplete")
             if c.restarts >= MAX_RESTARTS:
                 return 1, c.failed(f", {c.restarts + 1} times: giving up")

@@ -9,6 +9,7 @@ __all__ = [
     "DatasetError",
     "DecodeError",
     "HardwareError",
+    "IncompleteRunError",
 ]
 
 
@@ -34,3 +35,7 @@ class HardwareError(ChairodomError):
 
 class ConfigError(ChairodomError):
     """A configuration value is missing or out of range."""
+
+
+class IncompleteRunError(ChairodomError):
+    """A finite run's output is incomplete: a source vanished without its end."""

@@ -8,8 +8,14 @@ Live, a sample waits at most ``max_wait_s`` for the other streams; with
 ``max_wait_s=None`` (replays as fast as possible) it waits for certainty, so
 the result is the offline replay's, message for message. Each IMU's
 calibration comes from a ``--calibration FILE`` (matched by its ``imu`` id) or
-from that IMU service's queryable. A source whose status says ``done``, or
-whose liveliness token vanishes, counts as ended.
+from that IMU service's queryable.
+
+A stream ends only at its source's explicit end (its status says ``done``). A
+source whose liveliness token vanishes (it died, the router restarted, the
+network broke) is waited for, ``source_timeout_s`` from its last data; back in
+time, its gap is filled from its history. Not back, its stream ends there and a
+finite run fails with :class:`IncompleteRunError`, naming it: an output cut short
+never passes for a complete one.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ import zenoh
 
 from chairodom.bus import BusOptions, Health, Keys, StopFlag, open_session, publisher
 from chairodom.calibration_store import load_calibration
-from chairodom.common.errors import CalibrationError, DecodeError
+from chairodom.common.errors import CalibrationError, DecodeError, IncompleteRunError
 from chairodom.common.merge import TimeMerger
 from chairodom.common.messages import (
     SCHEMA_VERSION,
@@ -68,6 +74,9 @@ class FusionServiceOptions:
     # The last published estimate, written each second; a restarted fusion resumes from it
     # instead of jumping back to the origin.
     state: Path | None = None
+    # How long a source whose liveliness token vanished is waited for (s from its last data)
+    # before its stream is taken as cut short.
+    source_timeout_s: float = 30.0
 
     def sources(self) -> dict[str, str]:
         """Health service name -> merged stream."""
@@ -92,8 +101,9 @@ def run(o: FusionServiceOptions) -> int:
 
         def on_alive(s: zenoh.Sample) -> None:
             name = str(s.key_expr).rsplit("/", 1)[-1]
-            if s.kind == zenoh.SampleKind.DELETE and name in sources:
-                inbox.put(("gone", name.encode()))
+            if name in sources:
+                gone = s.kind == zenoh.SampleKind.DELETE
+                inbox.put(("gone" if gone else "alive", name.encode()))
 
         def on_reply(r: zenoh.Reply) -> None:
             if r.ok is not None:
@@ -163,7 +173,9 @@ class _Loop:
         self.from_history = 0  # live samples dropped as already replayed from a history
         self.late_since: float | None = None  # since when late inputs wait (monotonic s)
         self.stamps: dict[str, StampGuard] = {}  # stream -> its stamps so far
-        self.ending: dict[str, float] = {}  # stream -> when its source said done or went
+        self.ending: dict[str, float] = {}  # stream -> when its source said it is done
+        self.vanished: dict[str, float] = {}  # stream -> when its source's token went
+        self.cut: list[str] = []  # streams whose source vanished for good: what they lack
         self.filled = 0  # samples lost on the way, taken from the sources' histories
         self.notes: dict[str, str] = {}  # what each source last said it is doing
         for c in cals:
@@ -220,10 +232,18 @@ class _Loop:
             h = decode(payload, StageHealth)
             if h.note:
                 self.notes[h.service] = h.note
-            if h.status == "done":  # both end the stream once its data in flight have come
+            if h.status == "done":  # the end, once its data in flight have come
                 self.ending.setdefault(self.sources[h.service], now)
-        elif kind == "gone":
-            self.ending.setdefault(self.sources[payload.decode()], now)
+                self.vanished.pop(self.sources[h.service], None)
+        elif kind == "gone":  # not an end: it may come back (a router restart)
+            stream = self.sources[payload.decode()]
+            if stream not in self.ending:
+                self.vanished.setdefault(stream, now)
+                log.warning("%s vanished: waiting up to %.0f s for it", stream,
+                            self.o.source_timeout_s)  # fmt: skip
+        elif kind == "alive":
+            if self.vanished.pop(self.sources[payload.decode()], None) is not None:
+                log.info("%s is back", self.sources[payload.decode()])
         elif self.stage is None:
             self.pending.append((kind, payload, now))
             return
@@ -327,6 +347,14 @@ class _Loop:
             if now - max(at, self.seen.get(stream, -math.inf)) > END_QUIET_S:
                 self.merger.end(stream)
                 del self.ending[stream]
+        for stream, at in list(self.vanished.items()):
+            if now - max(at, self.seen.get(stream, -math.inf)) > self.o.source_timeout_s:
+                last = self.stamps[stream].last if stream in self.stamps else None
+                self.cut.append(f"{stream} (its last data t={last:.3f})" if last else stream)
+                log.error("%s vanished for %.0f s: its stream ends here, cut short", stream,
+                          self.o.source_timeout_s)  # fmt: skip
+                self.merger.end(stream)
+                del self.vanished[stream]
 
     def _release(self, now: float) -> None:
         for which, msg in self.merger.pop(now):
@@ -412,10 +440,20 @@ class _Loop:
             silent = self._silent(time.monotonic())
             if silent and not done:
                 status, err = "degraded", "no data from " + ", ".join(silent)
+            if self.cut:
+                err = self._cut_short()
             self.health.report(counts, status=status, last_error=err, force=done)
         if done:
             time.sleep(0.05)
+            if self.cut:
+                raise IncompleteRunError(self._cut_short())
         return done
+
+    def _cut_short(self) -> str:
+        return (
+            f"the run is incomplete: the source of {', '.join(self.cut)} vanished and did "
+            f"not come back within {self.o.source_timeout_s:.0f} s"
+        )
 
 
 def _load_state(path: Path | None) -> FusionCheckpoint | None:
