@@ -560,9 +560,10 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--calibration", type=Path, metavar="FILE", action="append", help="one per IMU")
     sp.add_argument(
         "--max-wait",
-        default="2",
+        default="500",
         metavar="MS",
-        help="how long a sample waits for the other stream (none: until it comes)",
+        help="how long the filter waits for the other streams, beyond the wheels' latency "
+        "(poses go out at once regardless); none: until they come, poses exact only",
     )
     sp.add_argument("--exit-when-done", action="store_true", help="exit when both sources end")
     sp.add_argument(

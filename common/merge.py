@@ -7,10 +7,11 @@ IMUs, first IMU first, then the wheels). The head with the smallest key is
 safe to release once every other stream has either a head of its own, has
 shown a key ``>=`` it (no earlier item can still come), or has ended.
 
-Live, waiting for certainty would add a wheel period of latency to every
-fused pose, so a head that has waited ``max_wait_s`` is released anyway; an
-item arriving after others it precedes is then applied late (the EKF's
-update carries it across the gap). With ``max_wait_s=None`` the merger waits
+Live, a stream may stall (a frozen encoder, a broken link), so a head that
+has waited ``max_wait_s`` is released anyway; an item arriving after others
+it precedes is then applied late (a re-run puts it in its place). The fusion
+waits longer than the wheels' latency and publishes ahead of the merger (see
+:mod:`.lookahead`), so that in normal running nothing is released early. With ``max_wait_s=None`` the merger waits
 until the other streams have advanced or ended: the exact, deterministic
 order of the offline replay, for replays as fast as possible.
 

@@ -4,9 +4,14 @@ The streams are merged into one time order (:mod:`chairodom.common.merge`):
 wheel readings at their true instant ``t - wheel_latency_s``, the IMUs first
 at ties (in the order given; the first IMU sets the output rate), absolute
 pose fixes (``pose/<source>``, never waited for) where their time puts them.
-Live, a sample waits at most ``max_wait_s`` for the other streams; with
-``max_wait_s=None`` (replays as fast as possible) it waits for certainty, so
-the result is the offline replay's, message for message. Each IMU's
+The filter takes them in that order, a sample waiting up to ``max_wait_s``
+(0.5 s) for the other streams: past the wheels' latency and period, so the
+filter is the offline replay's. Live, each first-IMU sample's pose goes out as
+the sample arrives, the filter's estimate carried through the samples still
+waiting (:mod:`chairodom.common.lookahead`); a sample the filter takes without
+one having gone out (filled from a history) goes out then. With
+``max_wait_s=None`` (replays as fast as possible) only the filter's poses go
+out, message for message the offline replay's. Each IMU's
 calibration comes from a ``--calibration FILE`` (matched by its ``imu`` id) or
 from that IMU service's queryable.
 
@@ -24,6 +29,7 @@ import logging
 import math
 import queue
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,9 +40,11 @@ import zenoh
 from chairodom.bus import BusOptions, Health, Keys, StopFlag, open_session, publisher
 from chairodom.calibration_store import load_calibration
 from chairodom.common.errors import CalibrationError, DecodeError, IncompleteRunError
+from chairodom.common.lookahead import Lookahead
 from chairodom.common.merge import TimeMerger
 from chairodom.common.messages import (
     SCHEMA_VERSION,
+    FusedOdometry,
     FusionCheckpoint,
     ImuCalibration,
     ImuSample,
@@ -46,7 +54,7 @@ from chairodom.common.messages import (
     decode,
     encode,
 )
-from chairodom.common.validate import StampGuard
+from chairodom.common.validate import StampGuard, check_imu
 from chairodom.dataset import write_bytes_atomic
 from chairodom.services.fusion.stage import FusionStage
 
@@ -67,7 +75,9 @@ class FusionServiceOptions:
     bus: BusOptions
     imus: tuple[str, ...] = ("0",)  # the first sets the output rate
     calibrations: tuple[Path, ...] = ()
-    max_wait_s: float | None = 0.002
+    # How long the filter waits for the other streams (s): past the wheels' latency and
+    # period, it sees the offline replay's order (the poses go out at once regardless).
+    max_wait_s: float | None = 0.5
     # A stream whose stamps skip more than this lost samples: fetched from its history.
     fill_gap_s: float = 0.25
     exit_when_done: bool = False
@@ -178,6 +188,14 @@ class _Loop:
         self.cut: list[str] = []  # streams whose source vanished for good: what they lack
         self.filled = 0  # samples lost on the way, taken from the sources' histories
         self.notes: dict[str, str] = {}  # what each source last said it is doing
+        # Live: each first-IMU sample's pose goes out as it arrives, the exact estimate
+        # carried through the samples still waiting for the wheels (see common.lookahead).
+        self.look = Lookahead() if o.max_wait_s is not None else None
+        self.primary = f"imu:{o.imus[0]}"
+        self.shown: set[float] = set()  # stamps published ahead, lately
+        self.shown_q: deque[float] = deque()
+        self.rebase_due = False  # the filter took a correction the lookahead lacks
+        self.last_out: FusedOdometry | None = None  # the filter's latest output
         for c in cals:
             self._calibration(c)
 
@@ -269,6 +287,21 @@ class _Loop:
                 self._fill(kind, msg.t, now)
         if kind == "pose" or self._fresh(kind, key):
             self.merger.push(kind, key, msg, now)
+            if fill and kind == self.primary and self.look is not None:
+                self._ahead(msg)  # type: ignore[arg-type]
+
+    def _ahead(self, s: ImuSample) -> None:
+        """Publish the estimate at a newly arrived IMU sample at once (see ``look``)."""
+        if self.stage is None or check_imu(s) is not None:
+            return  # the stage refuses and counts it when it comes to it
+        out = self.look.add(self.stage.engine, s)  # type: ignore[union-attr]
+        if out is None or not math.isfinite(out.x + out.y + out.yaw + out.vx):
+            return
+        self.pub.put(encode(out))
+        self.shown.add(out.t)
+        self.shown_q.append(out.t)
+        while len(self.shown_q) > 100_000 or (self.shown_q and self.shown_q[0] < out.t - 30.0):
+            self.shown.discard(self.shown_q.popleft())
 
     def _fill(self, kind: str, t: float, now: float) -> None:
         """A stream whose stamps skip ahead lost samples on the way (a router restart, a
@@ -334,6 +367,7 @@ class _Loop:
             if self.stage is not None:
                 self._release(now)
                 self._settle(now, idle)
+                self._carry()
             if self._report(idle):
                 return
 
@@ -360,6 +394,19 @@ class _Loop:
         for which, msg in self.merger.pop(now):
             self._apply(which, msg, now)
 
+    def _carry(self) -> None:
+        """Move the lookahead's start to the filter now: from scratch after a correction
+        it lacks (a wheel reading, a fix, a re-run), else by letting go of what the filter
+        has taken."""
+        look, engine = self.look, self.stage.engine  # type: ignore[union-attr]
+        if look is None:
+            return
+        if self.rebase_due or look._base is None:
+            look.rebase(engine, self.last_out)
+            self.rebase_due = False
+        else:
+            look.trim(engine, self.last_out)
+
     def _settle(self, now: float, idle: bool) -> None:
         """Late inputs into the estimate (one re-run from a copy before them): when the
         inbox is empty, so a backlog arriving as a burst costs one re-run, or after
@@ -370,7 +417,7 @@ class _Loop:
         if self.late_since is None:
             self.late_since = now
         if idle or now - self.late_since > 0.2:
-            self.stage.settle()  # type: ignore[union-attr]
+            self.rebase_due |= self.stage.settle()  # type: ignore[union-attr]
             self.late_since = None
 
     def _apply(self, which: str, msg: object, now: float) -> None:
@@ -378,12 +425,18 @@ class _Loop:
         stage = self.stage
         if which == "wheels":
             out = stage.on_wheels(msg, self._imu_silent(now))  # type: ignore[union-attr, arg-type]
+            self.rebase_due = True
         elif which == "pose":
             stage.on_pose(msg)  # type: ignore[union-attr, arg-type]
+            self.rebase_due = True
             return
         else:
             out = stage.on_imu(msg)  # type: ignore[union-attr, arg-type]
-        if out is not None:  # wheels: only while the IMU is silent (they carry the estimate)
+            if out is not None and which == self.primary:
+                self.last_out = out
+        # Wheels: only while the IMU is silent (they carry the estimate). An IMU sample's:
+        # unless it went out ahead (live), e.g. one filled from a history.
+        if out is not None and (which == "wheels" or out.t not in self.shown):
             self.pub.put(encode(out))
 
     def _imu_silent(self, now: float) -> bool | None:
