@@ -11,9 +11,10 @@ Live, a stream may stall (a frozen encoder, a broken link), so a head that
 has waited ``max_wait_s`` is released anyway; an item arriving after others
 it precedes is then applied late (a re-run puts it in its place). The fusion
 waits longer than the wheels' latency and publishes ahead of the merger (see
-:mod:`.lookahead`), so that in normal running nothing is released early. With ``max_wait_s=None`` the merger waits
-until the other streams have advanced or ended: the exact, deterministic
-order of the offline replay, for replays as fast as possible.
+:mod:`.lookahead`), so that in normal running nothing is released early.
+With ``max_wait_s=None`` the merger waits until the other streams have
+advanced or ended: the exact, deterministic order of the offline replay, for
+replays as fast as possible.
 
 ``optional`` streams (absolute pose fixes, which may never come) take their
 place in the order when they have something, but nobody waits for them.
