@@ -26,7 +26,7 @@ import json
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,8 +34,8 @@ from typing import Any
 
 import zenoh
 
-from chairodom.common.errors import ConfigError
-from chairodom.common.messages import StageHealth, encode
+from chairodom.common.errors import ConfigError, DecodeError
+from chairodom.common.messages import StageHealth, decode, encode
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -43,6 +43,7 @@ __all__ = [
     "Health",
     "Keys",
     "StopFlag",
+    "linger",
     "open_session",
     "publisher",
     "zenoh_config",
@@ -224,6 +225,39 @@ class StopFlag:
         return self.event.wait(timeout)
 
 
+def linger(
+    session: zenoh.Session,
+    keys: Keys,
+    say_done: Callable[[], None],
+    stop: StopFlag,
+    max_s: float = 3.0,
+    period_s: float = 0.25,
+) -> None:
+    """A finite source, after its ``done``: stay on the bus until the fusion says it is
+    done too (so it has taken that end), at most ``max_s``, saying ``done`` again each
+    ``period_s``. ``done`` is put like any health report, never blocking: put BLOCK, it
+    waited at the router behind a slow subscriber's full queue and was lost with the
+    source's exit (tests/test_live.py's slow laptop: the fusion waited 30 s for a source
+    that had finished, and called the run cut short); dropped for a congested link, it
+    is said again."""
+    seen = threading.Event()
+
+    def on_health(s: zenoh.Sample) -> None:
+        try:
+            if decode(s.payload.to_bytes(), StageHealth).status == "done":
+                seen.set()
+        except DecodeError:
+            pass
+
+    sub = session.declare_subscriber(keys.health("fusion"), on_health)
+    try:
+        end = time.monotonic() + max_s
+        while not seen.wait(period_s) and not stop and time.monotonic() < end:
+            say_done()
+    finally:
+        sub.undeclare()
+
+
 class Health:
     """A service's liveliness token and its periodic :class:`StageHealth` report."""
 
@@ -232,11 +266,6 @@ class Health:
         self.key = keys.health(service)
         self._token = session.liveliness().declare_token(self.key)
         self._pub = session.declare_publisher(self.key)
-        # "done" ends a stream for its subscribers: it must not be dropped, and it comes
-        # after the data the service put before it (same link, in order)
-        self._final = session.declare_publisher(
-            self.key, congestion_control=zenoh.CongestionControl.BLOCK
-        )
         self.period_s = period_s
         self._next = 0.0
         self._last: dict[str, int] = {}
@@ -261,7 +290,7 @@ class Health:
             return
         dt = max(now - self._t_last, 1e-9)
         rates = {k: (counts.get(k, 0) - self._last.get(k, 0)) / dt for k in rate_keys}
-        (self._final if status == "done" else self._pub).put(
+        self._pub.put(
             encode(
                 StageHealth(
                     t=time.time(),

@@ -38,7 +38,7 @@ from typing import IO
 
 from chairodom.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag, open_session
 from chairodom.common.errors import ChairodomError, ConfigError
-from chairodom.common.messages import StartSignal, encode
+from chairodom.common.messages import StageHealth, StartSignal, encode
 from chairodom.services.fusion.service import imu_service_name
 from chairodom.sources import parse_source
 
@@ -297,6 +297,13 @@ def _running(sup: _Supervisor, name: str) -> str:
     return f"{name} (running; last line: {said})" if said else f"{name} (running; no output)"
 
 
+def _say_done(bus: BusOptions, service: str) -> None:
+    """``done`` on ``service``'s health key, for a source seen to exit 0."""
+    msg = StageHealth(t=time.time(), service=service, status="done", note="exited 0 (seen by up)")
+    with open_session(bus) as session:
+        session.put(bus.keys.health(service), encode(msg))
+
+
 def _send_start(bus: BusOptions, at: float) -> None:
     with open_session(bus) as session:
         session.put(bus.keys.start(), encode(StartSignal(t=at)))
@@ -384,7 +391,7 @@ def run_up(o: UpOptions) -> UpResult:
         _wait_alive(bus, sup, sources, stop, timeout_s=wait_s or 60.0)
         start_at = time.time() + o.startup_s
         _send_start(bus, start_at)
-        code, failure = _supervise(sup, finite, stop, [*sources, "fusion"])
+        code, failure = _supervise(sup, finite, stop, [*sources, "fusion"], bus, tuple(sources))
         return UpResult(code, start_at)
     finally:
         # The router last: a service still connecting (zenoh.open does not see SIGTERM)
@@ -404,10 +411,17 @@ def _imus_of(run_dir: Path | None) -> list[str]:
 
 
 def _supervise(
-    sup: _Supervisor, finite: bool, stop: StopFlag, ends: list[str]
+    sup: _Supervisor,
+    finite: bool,
+    stop: StopFlag,
+    ends: list[str],
+    bus: BusOptions | None = None,
+    sources: tuple[str, ...] = (),
 ) -> tuple[int, str | None]:
     """Watch the children until a finite run completes, a signal comes, or a child gives
-    up: the exit status, and the line that says why it failed."""
+    up: the exit status, and the line that says why it failed. A source that exits 0 has
+    ended: that is said for it on its health key (its own ``done`` can be lost with its
+    link, behind a slow subscriber)."""
     while not stop.wait(0.2):
         for c in list(sup.children.values()):
             code = c.proc.poll()
@@ -416,6 +430,8 @@ def _supervise(
             if code == 0 and finite and c.name in ends:
                 c.finished = True
                 log.info("%s finished", c.name)
+                if bus is not None and c.name in sources:
+                    _say_done(bus, c.name)
                 continue
             if finite and (c.name != "fusion" or code == 2):
                 # A source's messages are gone once published: a restart cannot redo them.

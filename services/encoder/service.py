@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from chairodom.bus import BusOptions, Health, StopFlag, open_session, publisher
+from chairodom.bus import BusOptions, Health, StopFlag, linger, open_session, publisher
 from chairodom.common.errors import ConfigError
 from chairodom.common.kinematics import DiffDriveGeometry
 from chairodom.common.messages import RawWheels, encode
@@ -178,4 +178,5 @@ def run(o: EncoderServiceOptions) -> int:
             if not stop:
                 pump_rows(rows, enc.make, enc.emit, enc.report, stop, **schedule)
                 enc.report(0, "done", force=True)
+                linger(session, keys, lambda: enc.report(0, "done", force=True), stop)
     return 0

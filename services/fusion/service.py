@@ -255,7 +255,7 @@ class _Loop:
                 self.vanished.pop(self.sources[h.service], None)
         elif kind == "gone":  # not an end: it may come back (a router restart)
             stream = self.sources[payload.decode()]
-            if stream not in self.ending:
+            if stream not in self.ending and not self.merger.ended(stream):  # not after its end
                 self.vanished.setdefault(stream, now)
                 log.warning("%s vanished: waiting up to %.0f s for it", stream,
                             self.o.source_timeout_s)  # fmt: skip

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from chairodom.bus import BusOptions, Health, StopFlag, open_session, publisher
+from chairodom.bus import BusOptions, Health, StopFlag, linger, open_session, publisher
 from chairodom.calibration_store import load_calibration, save_calibration
 from chairodom.common.errors import ConfigError, DecodeError
 from chairodom.common.messages import (
@@ -280,6 +280,7 @@ def run(o: ImuServiceOptions) -> int:
                 if not stop:
                     pump_rows(rows, imu.make, imu.emit, imu.report, stop, **schedule)
                     imu.report(0, "done", force=True)
+                    linger(session, keys, lambda: imu.report(0, "done", force=True), stop)
         finally:
             imu.save()
             wheels.undeclare()
