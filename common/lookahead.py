@@ -46,6 +46,11 @@ class Lookahead:
         self._t = self._x = self._y = self._yaw = self._v = 0.0
         self._wz = 0.0
 
+    @property
+    def started(self) -> bool:
+        """Whether it has an estimate of the engine's to carry (after the first rebase)."""
+        return self._base is not None
+
     def rebase(self, engine: FusionEngine, out: FusedOdometry | None = None) -> None:
         """Start again from the engine now (``out``: its output at ``engine.t``, if the
         caller has it) and carry it through the samples it has not taken."""

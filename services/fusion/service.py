@@ -401,7 +401,7 @@ class _Loop:
         look, engine = self.look, self.stage.engine  # type: ignore[union-attr]
         if look is None:
             return
-        if self.rebase_due or look._base is None:
+        if self.rebase_due or not look.started:
             look.rebase(engine, self.last_out)
             self.rebase_due = False
         else:
