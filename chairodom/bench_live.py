@@ -36,7 +36,7 @@ from chairodom.common.messages import Message
 if TYPE_CHECKING:
     import zenoh
 
-__all__ = ["bench_latency"]
+__all__ = ["bench_latency", "children"]
 
 START_TIMEOUT_S = 30.0  # until fused poses flow
 WARMUP_S = 2.0
@@ -68,7 +68,7 @@ def _calibration(rate_hz: float, out: Path) -> None:
     save_calibration(out, cal)
 
 
-def _children(pid: int) -> dict[int, str]:
+def children(pid: int) -> dict[int, str]:
     """The supervisor's children by pid, named by their ``chairodom`` subcommand."""
     try:
         pids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
@@ -172,7 +172,7 @@ def _measure(cmd: list[str], endpoint: str, seconds: float, logfile: Path) -> _C
         latest[0] = decode(s.payload.to_bytes(), StageHealth).counts
 
     def snapshot() -> None:
-        cap.procs |= _children(up.pid)
+        cap.procs |= children(up.pid)
         cap.cpu.append({p: int(f[11]) + int(f[12]) for p in cap.procs if (f := _stat(p))})
         cap.machine.append(_machine_ticks())
         cap.health.append(latest[0])
@@ -190,7 +190,7 @@ def _measure(cmd: list[str], endpoint: str, seconds: float, logfile: Path) -> _C
             ]
             deadline = time.monotonic() + START_TIMEOUT_S
             while not cap.logs["fused"]:
-                cap.procs |= _children(up.pid)
+                cap.procs |= children(up.pid)
                 if up.poll() is not None or time.monotonic() > deadline:
                     raise ChairodomError(f"no fused poses (up exit {up.poll()}); see {logfile}")
                 time.sleep(0.1)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from live import bus, chairodom, endpoint, free_port, stop, wait_for
 
+from chairodom.bench_live import children
 from chairodom.bus import Keys, open_session
 from chairodom.common.messages import FusedOdometry, StartSignal, decode
 
@@ -35,17 +36,9 @@ def _up(port: int, run: Path, log: Path, *more: str) -> subprocess.Popen[str]:
 
 def _child(parent: int, service: str) -> int:
     """The pid of ``parent``'s child running ``chairodom <service>``."""
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            argv = (d / "cmdline").read_bytes().split(b"\0")
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid == parent and service.encode() in argv[:4]:
-            return int(d.name)
-    raise AssertionError(f"no {service} child of {parent}")
+    pid = next((p for p, name in children(parent).items() if name == service), None)
+    assert pid is not None, f"no {service} child of {parent}"
+    return pid
 
 
 def _start_of(session, got: list[float]) -> None:  # type: ignore[no-untyped-def]
