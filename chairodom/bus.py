@@ -233,9 +233,9 @@ def linger(
     max_s: float = 3.0,
     period_s: float = 0.25,
 ) -> None:
-    """A finite source, after its ``done``: stay on the bus until the fusion says it is
-    done too (so it has taken that end), at most ``max_s``, saying ``done`` again each
-    ``period_s``. ``done`` is put like any health report, never blocking: put BLOCK, it
+    """A finite source's end: say ``done`` (``say_done``), and stay on the bus until the
+    fusion says it is done too (so it has taken that end), at most ``max_s``, saying it
+    again each ``period_s``. ``done`` is put like any health report, never blocking: put BLOCK, it
     waited at the router behind a slow subscriber's full queue and was lost with the
     source's exit (tests/test_live.py's slow laptop: the fusion waited 30 s for a source
     that had finished, and called the run cut short); dropped for a congested link, it
@@ -252,6 +252,7 @@ def linger(
     sub = session.declare_subscriber(keys.health("fusion"), on_health)
     try:
         end = time.monotonic() + max_s
+        say_done()
         while not seen.wait(period_s) and not stop and time.monotonic() < end:
             say_done()
     finally:

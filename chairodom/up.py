@@ -391,7 +391,7 @@ def run_up(o: UpOptions) -> UpResult:
         _wait_alive(bus, sup, sources, stop, timeout_s=wait_s or 60.0)
         start_at = time.time() + o.startup_s
         _send_start(bus, start_at)
-        code, failure = _supervise(sup, finite, stop, [*sources, "fusion"], bus, tuple(sources))
+        code, failure = _supervise(sup, finite, stop, [*sources, "fusion"], bus)
         return UpResult(code, start_at)
     finally:
         # The router last: a service still connecting (zenoh.open does not see SIGTERM)
@@ -416,12 +416,11 @@ def _supervise(
     stop: StopFlag,
     ends: list[str],
     bus: BusOptions | None = None,
-    sources: tuple[str, ...] = (),
 ) -> tuple[int, str | None]:
     """Watch the children until a finite run completes, a signal comes, or a child gives
-    up: the exit status, and the line that says why it failed. A source that exits 0 has
-    ended: that is said for it on its health key (its own ``done`` can be lost with its
-    link, behind a slow subscriber)."""
+    up: the exit status, and the line that says why it failed. A source (of ``ends``, all
+    but the fusion) that exits 0 has ended: that is said for it on its health key (its
+    own ``done`` can be lost with its link, behind a slow subscriber)."""
     while not stop.wait(0.2):
         for c in list(sup.children.values()):
             code = c.proc.poll()
@@ -430,7 +429,7 @@ def _supervise(
             if code == 0 and finite and c.name in ends:
                 c.finished = True
                 log.info("%s finished", c.name)
-                if bus is not None and c.name in sources:
+                if bus is not None and c.name != "fusion":
                     _say_done(bus, c.name)
                 continue
             if finite and (c.name != "fusion" or code == 2):

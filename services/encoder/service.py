@@ -177,6 +177,5 @@ def run(o: EncoderServiceOptions) -> int:
                 schedule["start_at"] = gate.wait(stop)
             if not stop:
                 pump_rows(rows, enc.make, enc.emit, enc.report, stop, **schedule)
-                enc.report(0, "done", force=True)
                 linger(session, keys, lambda: enc.report(0, "done", force=True), stop)
     return 0

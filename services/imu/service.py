@@ -279,7 +279,6 @@ def run(o: ImuServiceOptions) -> int:
                     schedule["start_at"] = gate.wait(stop)
                 if not stop:
                     pump_rows(rows, imu.make, imu.emit, imu.report, stop, **schedule)
-                    imu.report(0, "done", force=True)
                     linger(session, keys, lambda: imu.report(0, "done", force=True), stop)
         finally:
             imu.save()
