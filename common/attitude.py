@@ -227,6 +227,15 @@ class TiltFilter:
         its forward axis, offset included (``u_x + beta_x``)."""
         return (self.u or (0.0, 0.0, 1.0))[0] + self._beta_x
 
+    def heading_rate(self, w: Vec3) -> tuple[float, float]:
+        """The heading rate (rad/s) of the gyro rate ``w`` (base axes, biases off), the seed's
+        eq. 2.7 ``(w_y sin(roll) + w_z cos(roll)) / cos(pitch)`` in the levelled frame, and
+        ``cos^2(pitch)``."""
+        _, uy, uz = self.level_up()
+        _, wy, wz = self.level(w)
+        c2 = uy * uy + uz * uz
+        return (wy * uy + wz * uz) / c2, c2
+
     def roll_pitch(self) -> tuple[float, float]:
         """The chair's roll and pitch (rad), levelled (see :meth:`level`)."""
         ux, uy, uz = self.level_up()

@@ -307,10 +307,7 @@ class FusionEngine:
                 self.tilt.observe(dt, fm, self._a_wheel, v * wz)
             elif abs(self._a_wheel) < self.cfg.blind_tilt_max_acc_m_s2:
                 self.tilt.observe(dt, fm, 0.0, 0.0)
-        _, uy, uz = self.tilt.level_up()
-        _, wy, wzl = self.tilt.level(wm)
-        c2 = uy * uy + uz * uz  # cos^2(pitch)
-        w_v = (wy * uy + wzl * uz) / c2  # heading rate, seed eq. 2.7
+        w_v, c2 = self.tilt.heading_rate(wm)  # seed eq. 2.7; c2 = cos^2(pitch)
         # The accelerometer's own up; without the forward axis, no acceleration at all.
         self._a_last = fm[0] - self.g * self.tilt.gravity_x() if self.forward else 0.0
         self.ekf.propagate(

@@ -32,6 +32,18 @@ from .messages import FusedOdometry, ImuSample
 __all__ = ["Lookahead"]
 
 
+def _in_engine_axes(
+    engine: FusionEngine, s: ImuSample, v: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """``v`` of sample ``s`` in the axes the engine keeps its state in: a sample with a
+    newer mounting yaw than the engine has taken is turned back to the old one."""
+    d = (engine._frame_yaw or 0.0) - s.mount_yaw_rad
+    if not d:
+        return v
+    c, sn = math.cos(d), math.sin(d)
+    return (c * v[0] - sn * v[1], sn * v[0] + c * v[1], v[2])
+
+
 class Lookahead:
     """The engine's estimate carried through the IMU samples it has not taken yet."""
 
@@ -100,9 +112,7 @@ class Lookahead:
     def _smoothed(self, engine: FusionEngine, s: ImuSample) -> float:
         """The forward acceleration at ``s``, low-passed (``tau_s``): a frame's vibration
         averages out of a fraction of a second, the chair's own speed changes do not."""
-        f = s.acc_m_s2
-        d = (engine._frame_yaw or 0.0) - s.mount_yaw_rad
-        fx = math.cos(d) * f[0] - math.sin(d) * f[1] if d else f[0]
+        fx = _in_engine_axes(engine, s, s.acc_m_s2)[0]
         ba = engine.ekf.x[S.BA, 0].item()
         a = fx - engine.g * engine.tilt.gravity_x() - ba if engine.forward else 0.0
         dt = s.t - self._a_t if self._a_t is not None else 0.0
@@ -120,25 +130,18 @@ class Lookahead:
         if not 0.0 < dt <= engine.cfg.max_imu_gap_s:
             self._t = max(self._t, s.t)
             return
-        w = s.gyro_rad_s
-        d = (engine._frame_yaw or 0.0) - s.mount_yaw_rad  # a newer mounting yaw: old axes
-        if d:
-            c, sn = math.cos(d), math.sin(d)
-            w = (c * w[0] - sn * w[1], sn * w[0] + c * w[1], w[2])
+        w = _in_engine_axes(engine, s, s.gyro_rad_s)
         x = engine.ekf.x
         bg, kg, kd = (x[i, 0].item() for i in (S.BG, S.KG, S.KD))
         bx, by = engine.bias_xy
-        tilt = engine.tilt
-        _, uy, uz = tilt.level_up()
-        _, wy, wzl = tilt.level((w[0] - bx, w[1] - by, w[2]))
-        c2 = uy * uy + uz * uz
-        wr = (wy * uy + wzl * uz) / c2 - bg
+        w_v, c2 = engine.tilt.heading_rate((w[0] - bx, w[1] - by, w[2]))
+        wz = (w_v - bg) * (1.0 + kg)
         v = self._v
         step = (v + 0.5 * a * dt) * dt * math.sqrt(c2) * (1.0 + kd)
-        ym = self._yaw + 0.5 * wr * (1.0 + kg) * dt
+        ym = self._yaw + 0.5 * wz * dt
         self._x += step * math.cos(ym)
         self._y += step * math.sin(ym)
-        self._yaw += wr * (1.0 + kg) * dt
+        self._yaw += wz * dt
         self._v = v + a * dt
-        self._wz = wr * (1.0 + kg)
+        self._wz = wz
         self._t = s.t
