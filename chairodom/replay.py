@@ -1,20 +1,23 @@
-"""Offline replay: a recorded run through the same stages as the live services, in process.
+"""Offline replay: a recorded run through the same stages and the same fusion loop as
+the live services, in process.
 
 The wheel readings go through the encoder stage first (it needs nothing
 else). The delay of the wheel stream behind the IMU is measured on the run
 (the yaw rates both see, once the IMU's first rest has given its up axis).
-Then IMU samples and wheel odometry are merged in timestamp order (IMU first
-at equal stamps): the wheels go to the IMU stages, which calibrate
-themselves from the stream as the live IMU service does (unless a stored
-calibration is given), and to the fusion stage, which starts with the first
-calibrated sample, at the IMU's first rest. The IMU-only dead reckoning
+Then the IMU rows and the corrections (wheel odometry at its true instant,
+pose fixes) go in time order to the IMU stages, which calibrate themselves
+from the stream as the live IMU service does (unless a stored calibration is
+given), and what the live services would publish (calibrations, calibrated
+samples, wheel odometry, pose fixes, at the end their ``done``) goes into the
+fusion service's own loop (:class:`~chairodom.services.fusion.loop.FusionLoop`)
+over an in-process transport: it waits for certainty, and the stamps are its
+clock. So offline = live holds by construction. The IMU-only dead reckoning
 rides along on the calibrated samples for the comparison table.
 """
 
 from __future__ import annotations
 
 import json
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,12 +39,14 @@ from chairodom.common.messages import (
     PoseFix,
     RawImu,
     RawWheels,
+    StageHealth,
     WheelOdometry,
 )
 from chairodom.common.self_calibration import ImuSelfCalibration
 from chairodom.dataset import Run, RunMeta, write_csv
 from chairodom.progress import Progress
 from chairodom.services.encoder.stage import EncoderStage
+from chairodom.services.fusion.loop import FusionLoop, LoopIO, LoopOptions
 from chairodom.services.fusion.stage import FusionStage
 from chairodom.services.imu.stage import ImuStage
 
@@ -312,8 +317,10 @@ def replay_run(
 
 class _ReplayLoop:
     """The run's IMU rows and corrections (wheels, pose fixes) in time order through the
-    stages; the fusion stage comes in with the first IMU's first calibrated samples (the
-    end of its first rest) and takes, in time order, what came since then."""
+    IMU stages and into the fusion service's own loop (:class:`FusionLoop`), as the
+    live services would publish them, over an in-process transport: the loop waits
+    for certainty (``max_wait_s=None``), the stamps are its clock. It starts the filter
+    when the IMU calibrations come, as the live fusion does."""
 
     def __init__(
         self,
@@ -325,15 +332,22 @@ class _ReplayLoop:
         emit: Callable[[str, msgspec.Struct], None],
     ) -> None:
         self.run_, self.wheels, self.stages, self.latency = run, wheels, stages, latency_s
-        self.cfg, self.emit = cfg, emit
+        self.emit = emit
         self.ids = list(run.imus())
-        self.fusion: FusionStage | None = None
-        self.t_start: float | None = None
         self.fused_rows: list[tuple[float, ...]] = []
         self.raw0: list[RawImu] = []  # the first IMU's good samples, for the IMU-only estimate
-        self._held: list[tuple[float, int, int, ImuSample]] = []  # calibrated, not yet fused
-        self._recent: deque[tuple] = deque()  # corrections of the last seconds, before fusion
         self.first_imu_t = float(run.imu.data[0, 0]) if len(run.imu.data) else 0.0
+        opts = LoopOptions(imus=tuple(self.ids), max_wait_s=None, exit_when_done=True, keep_s=0.0)
+        self.loop = FusionLoop(opts, LoopIO(self._add, trace=emit), cfg=cfg)
+        self._announced = [False] * len(self.ids)
+
+    @property
+    def fusion(self) -> FusionStage | None:
+        return self.loop.stage
+
+    @property
+    def t_start(self) -> float | None:
+        return self.loop.t_start
 
     def run(self, progress: bool) -> None:
         rows = _imu_rows_in_time_order(self.run_)
@@ -342,9 +356,10 @@ class _ReplayLoop:
         bar = Progress(len(rows), "replay") if progress else None
         j, nw = 0, len(events)
         seqs = [0] * len(self.ids)
+        loop, t = self.loop, self.first_imu_t
         for i, (t, k, (_, ax, ay, az, gx, gy, gz)) in enumerate(rows):
             while j < nw and keys[j] < t:
-                self._correct(events[j])
+                self._correct(events[j], t)
                 j += 1
             imu = self.ids[k]
             raw = RawImu(t=t, imu=imu, seq=seqs[k], acc_m_s2=(ax, ay, az), gyro_rad_s=(gx, gy, gz))
@@ -354,74 +369,49 @@ class _ReplayLoop:
             samples = st.process(raw)
             if k == 0 and st.counts.rejected == bad:
                 self.raw0.append(raw)
-            if self.fusion is None:
-                self._before_fusion(k, samples)
-            else:
-                for s in samples:
-                    self._imu(k, s)
+            if not self._announced[k] and st.calibration is not None:
+                cal = msgspec.structs.replace(st.calibration, wheel_latency_s=self.latency)
+                loop.take("cal", cal, t)
+                self._announced[k] = True
+            for s in samples:
+                loop.take(f"imu:{imu}", s, t)
+            loop.step(t, True)
             if bar is not None and not i % 512:
                 bar.update(i)
         while j < nw:
-            self._correct(events[j])
+            self._correct(events[j], t)
             j += 1
+        self._end(t)
         if bar is not None:
             bar.close()
 
-    def _imu(self, k: int, s: ImuSample) -> None:
-        if k == 0:
-            self.emit("imu", s)
-        self._add(self.fusion.on_imu(s))  # type: ignore[union-attr]
-
-    def _before_fusion(self, k: int, samples: list[ImuSample]) -> None:
-        """Calibrated samples are kept until the fusion can start: once every IMU has its
-        calibration, or the first has had one for 5 s (an IMU that never rests is left
-        out). Then they go in with the corrections since the first of them, in time order
-        (IMU first at equal stamps), as the live fusion takes what it kept meanwhile."""
-        cals = [st.calibration for st in self.stages]
-        if cals[0] is None or not samples:
-            return
-        self._held += [(s.t, 0, k, s) for s in samples]
-        t0 = min(x[0] for x in self._held)
-        self.t_start = t0
-        if any(c is None for c in cals) and samples[-1].t - t0 < 5.0:
-            return
-        first = msgspec.structs.replace(cals[0], wheel_latency_s=self.latency)
-        more = [c for c in cals[1:] if c is not None]
-        self.fusion = FusionStage(first, self.cfg, more, keep_s=0.0)  # in order: no re-runs
-        later = [(e[0], 1, i, e) for i, e in enumerate(self._recent) if e[0] >= t0]
-        for _, kind, k2, item in sorted([*self._held, *later], key=lambda x: x[:3]):
-            if kind == 0:
-                self._imu(k2, item)
-            else:
-                self._to_fusion(item)
-        self._held, self._recent = [], deque()
-
-    def _correct(self, event: tuple) -> None:
+    def _correct(self, event: tuple, now: float) -> None:
         if event[1] == 0:
             for st in self.stages:
                 st.on_wheels(event[3])
-        if self.fusion is not None:
-            self._to_fusion(event)
-            return
-        self._recent.append(event)
-        while self._recent and self._recent[0][0] < event[0] - 10.0:
-            self._recent.popleft()
-
-    def _to_fusion(self, event: tuple) -> None:
-        if event[1] == 0:
-            self.emit("wheels", event[3])
-            self._add(self.fusion.on_wheels(event[3]))  # type: ignore[union-attr]
+            self.loop.take("wheels", event[3], now)
         else:
-            self.fusion.on_pose(event[3])  # type: ignore[union-attr]
+            self.loop.take("pose", event[3], now)
 
-    def _add(self, f: FusedOdometry | None) -> None:
-        if f is not None:
-            self.emit("fused", f)
-            c = f.cov_pose
-            self.fused_rows.append(
-                (f.t, f.x, f.y, f.yaw, f.vx, f.wz, c[0], c[4], c[8], f.gyro_bias_rad_s,
-                 f.stationary, f.slip, f.degraded, c[1])
-            )  # fmt: skip
+    def _end(self, now: float) -> None:
+        """The sources say they are done; the loop takes what it holds and ends."""
+        for name in self.loop.sources:
+            self.loop.take("health", StageHealth(t=now, service=name, status="done"), now)
+        for _ in range(10):
+            now += 1.0
+            try:
+                if self.loop.step(now, True):
+                    return
+            except CalibrationError:
+                return  # never calibrated: replay_run says why
+
+    def _add(self, f: FusedOdometry) -> None:
+        self.emit("fused", f)
+        c = f.cov_pose
+        self.fused_rows.append(
+            (f.t, f.x, f.y, f.yaw, f.vx, f.wz, c[0], c[4], c[8], f.gyro_bias_rad_s,
+             f.stationary, f.slip, f.degraded, c[1])
+        )  # fmt: skip
 
     def imu_only(self, cal: ImuCalibration) -> list[tuple[float, float, float, float]]:
         """The IMU-only dead reckoning (a comparison, not a product) over the samples the

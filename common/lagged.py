@@ -66,6 +66,7 @@ class LateInputs(Generic[F, I, O]):
         self.rewinds = 0  # re-runs done
         self.taken_late = 0  # late inputs taken in by them
         self.too_late = 0  # late inputs older than the oldest copy (applied as they came)
+        self.late_outputs: list[tuple[I, O]] = []  # the late inputs and what they gave
 
     @property
     def last(self) -> Order | None:
@@ -112,7 +113,9 @@ class LateInputs(Generic[F, I, O]):
 
     def settle(self) -> bool:
         """Take in the late inputs waiting: one re-run from the copy before the oldest of
-        them. True if it ran (the filter's state has changed)."""
+        them. True if it ran (the filter's state has changed); what each late input gave
+        in it is in :attr:`late_outputs` until the next call."""
+        self.late_outputs = []
         if not self._late:
             return False
         late = sorted(self._late, key=lambda e: e[0])
@@ -138,10 +141,13 @@ class LateInputs(Generic[F, I, O]):
         merged = sorted(tail + late, key=lambda e: e[0])  # stable: in-order ones first at ties
         self.state = copy.deepcopy(saved)
         self._copies.append((order, index, saved))
+        late_ids = {id(item) for _, item in late}
         for key, item in merged:
             self._copy_if_due(key)
             self._log.append((key, item))
-            self._apply(self.state, item, True)
+            out = self._apply(self.state, item, True)
+            if id(item) in late_ids:
+                self.late_outputs.append((item, out))
         self.rewinds += 1
         self.taken_late += len(late)
 

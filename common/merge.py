@@ -81,6 +81,10 @@ class TimeMerger(Generic[T]):
     def ended(self, stream: str) -> bool:
         return stream in self._done
 
+    def waiting(self, stream: str) -> list[T]:
+        """The items of ``stream`` not released yet, in order."""
+        return [e[2] for e in self._q[stream]]
+
     def __len__(self) -> int:
         return sum(len(q) for q in self._q.values())
 

@@ -76,12 +76,17 @@ class FusionStage:
         self.ranks = {c.imu: k for k, c in enumerate(cals)}  # the first IMU first at ties
         self.counts = StageCounts("fusion")
         self.stamps = {c.imu: StampGuard() for c in cals} | {"wheels": StampGuard()}
+        self.rerun = False  # whether the last settle() changed the state
+
+    @staticmethod
+    def _finite(out: FusedOdometry) -> bool:
+        return math.isfinite(out.x + out.y + out.yaw + out.vx + out.wz + sum(out.cov_pose))
 
     def _sound(self, out: FusedOdometry) -> FusedOdometry | None:
         """The output if it is finite; if not, the engine's state is corrupt (an input
         the checks let through): it restarts from the last sound state, the output is
         refused and counted. NaN never leaves the stage."""
-        if math.isfinite(out.x + out.y + out.yaw + out.vx + out.wz + sum(out.cov_pose)):
+        if self._finite(out):
             if self._good is None or out.t - self._good.t >= 1.0:
                 self._good = self.engine.checkpoint()
             return out
@@ -172,9 +177,18 @@ class FusionStage:
         elif out is False:
             self.counts.reject("pose_unused", f"pose t={p.t}: stale or inconsistent")
 
-    def settle(self) -> bool:
-        """Take in the late inputs waiting (one re-run); True if the state changed."""
-        return self.lag.settle()
+    def settle(self) -> list[FusedOdometry]:
+        """Take in the late inputs waiting (one re-run). Returns the estimates at the
+        first IMU's samples among them (they had none when they came); whether the state
+        changed at all is :attr:`rerun`."""
+        self.rerun = self.lag.settle()
+        late, self.lag.late_outputs = self.lag.late_outputs, []
+        single = len(self.ranks) == 1
+        return [
+            o for (kind, msg, _), o in late
+            if kind == _IMU and isinstance(o, FusedOdometry) and self._finite(o)
+            and (single or msg.imu == self.primary)  # type: ignore[attr-defined]
+        ]  # fmt: skip
 
     @property
     def waiting(self) -> int:
