@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+from .kinematics import SPEED_WINDOW_S
 from .messages import ImuSample, PoseFix, RawImu, RawWheels, WheelOdometry
 
 __all__ = [
@@ -73,9 +74,12 @@ def check_wheel_odometry(m: WheelOdometry) -> str | None:
         return "non_finite"
     if m.track_width_m is not None and not m.track_width_m > 0:
         return "out_of_range"
+    # A step's speed over its interval, or over the counters' speed window for readings
+    # that came in a burst (stamped on arrival, microseconds apart).
+    span = max(m.dt, SPEED_WINDOW_S)
     steps = [abs(v) for v in (m.left_m, m.right_m) if v is not None]
     if (
-        max(abs(m.vx), abs(m.left_m_s), abs(m.right_m_s), *(d / m.dt for d in steps))
+        max(abs(m.vx), abs(m.left_m_s), abs(m.right_m_s), *(d / span for d in steps))
         > (MAX_SPEED_M_S)
         or abs(m.wz) > MAX_GYRO_RAD_S
     ):

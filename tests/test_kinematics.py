@@ -343,3 +343,38 @@ def test_rad_s_turn_and_wz() -> None:
     assert (o.x, o.y, o.yaw) == pytest.approx((ex, ey, eyaw), abs=1e-12)
     assert o.wz == pytest.approx((wr - wl) * R / B, rel=1e-12)
     assert o.vx == pytest.approx(0.5 * (wl + wr) * R, rel=1e-12)
+
+
+def test_counter_speeds_survive_a_burst_of_readings_stamped_on_arrival() -> None:
+    """1 kHz counters at 0.5 m/s, stamped by the host on arrival: after a 4 ms stall
+    the late readings come 10 us apart. Over one interval, a count in 10 us reads as
+    53 m/s (and was refused as out of range, its travel lost); over the speed window no
+    speed spikes, every reading passes the fusion's checks, and the travel is the
+    counters' exactly."""
+    from chairodom.common.validate import check_wheel_odometry
+
+    odo = WheelOdometer(DiffDriveGeometry(R, B, ticks_per_rev=TPR))
+    v_true, stamps = 0.5, []
+    for k in range(400):
+        t = k * 0.001
+        stamps.append(t if not 100 <= k < 105 else 0.1049 + (k - 100) * 1e-5)
+    outs = []
+    for k, t in enumerate(stamps):
+        ticks = int(k * 0.001 * v_true / M_PER_TICK)
+        out = odo.update(RawWheels(t=t, left_ticks=ticks, right_ticks=ticks))
+        if out is not None:
+            outs.append(out)
+    assert all(check_wheel_odometry(o) is None for o in outs)
+    # No spike: at most the two counts a regular 1 ms interval may hold (quantisation).
+    assert max(o.vx for o in outs) <= 2 * M_PER_TICK / 0.001 + 1e-9
+    assert outs[-1].travel_m == pytest.approx(int(0.399 * v_true / M_PER_TICK) * M_PER_TICK)
+
+
+def test_regular_counter_speeds_are_their_interval_s() -> None:
+    """Readings at their usual interval: each speed is its own interval's."""
+    odo = WheelOdometer(DiffDriveGeometry(R, B, ticks_per_rev=TPR))
+    odo.update(RawWheels(t=0.0, left_ticks=0, right_ticks=0))
+    out = odo.update(RawWheels(t=0.02, left_ticks=30, right_ticks=40))
+    assert out is not None
+    assert out.left_m_s == 30 * M_PER_TICK / 0.02 and out.right_m_s == 40 * M_PER_TICK / 0.02
+    assert out.t_v == 0.01
