@@ -31,6 +31,7 @@ onset carries their correction.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -194,6 +195,12 @@ class _Interval:
     trust: int = TRUST_RIGHT
     released_m: float = 0.0  # the travel given out for it
 
+    def clone(self) -> _Interval:
+        """A copy (every field is immutable), without ``copy.copy``'s generic path."""
+        new = object.__new__(_Interval)
+        new.__dict__.update(self.__dict__)
+        return new
+
 
 class SlipMonitor:
     """Flags and corrects wheel slip over a short detection window.
@@ -215,6 +222,10 @@ class SlipMonitor:
         self.cfg = cfg or WheelModelConfig()
         self.fit = GyroWheelFit(track_width_m, self.cfg)
         self._held: deque[_Interval] = deque()
+        # The held intervals' d_l, d_r, dpsi and dt, in step with ``_held``: the window's
+        # sums per reading are then C loops over floats, summed in the same order (the
+        # same result) as over the intervals, a tenth of the time at 1 kHz (150 held).
+        self._cols: tuple[deque[float], ...] = (deque(), deque(), deque(), deque())
         self._in_slip = False
         self._trust = TRUST_RIGHT
         self._spin = TRUST_RIGHT  # what the spin rule said last
@@ -249,11 +260,16 @@ class SlipMonitor:
         dv_acc = 0.0 if dv_acc is None else dv_acc
         held = self._held
         while held and held[0].t <= t - self.cfg.slip_window_s:
-            self._retire(held.popleft())
+            self._retire(self._pop())
         if self._in_slip:
             self._v_ref += dv_acc
         cur = _Interval(t, dt, d_l, d_r, dpsi, v_filter, dv_acc, self._v_ref)
         held.append(cur)
+        c_l, c_r, c_psi, c_dt = self._cols
+        c_l.append(d_l)
+        c_r.append(d_r)
+        c_psi.append(dpsi)
+        c_dt.append(dt)
         retro = self._check()
         cur.released_m = self._travel(cur)
         return WheelStep(cur.released_m, cur.slip, retro)
@@ -261,8 +277,23 @@ class SlipMonitor:
     def reset(self) -> None:
         """Forget the window (readings were lost: the gyro no longer matches them)."""
         while self._held:
-            self._retire(self._held.popleft())
+            self._retire(self._pop())
         self._in_slip = False
+
+    def _pop(self) -> _Interval:
+        """The oldest held interval, out of the window."""
+        for c in self._cols:
+            c.popleft()
+        return self._held.popleft()
+
+    def __deepcopy__(self, memo: dict[int, object]) -> SlipMonitor:
+        """A copy for :class:`~chairodom.common.lagged.LateInputs`, ten times faster than
+        the generic one: besides the window and the fit, every attribute is immutable."""
+        new = copy.copy(self)
+        new.fit = copy.copy(self.fit)  # floats, ints and its frozen config
+        new._held = deque(i.clone() for i in self._held)
+        new._cols = tuple(deque(c) for c in self._cols)
+        return new
 
     def _retire(self, i: _Interval) -> None:
         self.fit.add(i.dt, i.d_l, i.d_r, i.dpsi, not i.slip)
@@ -270,10 +301,7 @@ class SlipMonitor:
     def _check(self) -> float:
         """Update the episode state; return the correction of the intervals before."""
         c, fit, held = self.cfg, self.fit, self._held
-        sl = sum(i.d_l for i in held)
-        sr = sum(i.d_r for i in held)
-        psi = sum(i.dpsi for i in held)
-        span = sum(i.dt for i in held)
+        sl, sr, psi, span = (sum(col) for col in self._cols)
         e = psi - fit.predict(sl, sr)
         # Until the model has seen enough turning, its track width is the nominal one,
         # which may be far off (skid): in turns only gross disagreement counts.

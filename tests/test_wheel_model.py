@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -79,6 +80,20 @@ def test_monitor_raises_nothing_on_clean_driving() -> None:
         dr = round((0.012 + 0.28 * w * 0.02) / 5e-4) * 5e-4
         st = mon.push(12 + 0.02 * k, 0.02, dl, dr, w * 0.02 + rng.normal(0, 2e-4), 0.6, 0.0)
         assert not st.slip
+
+
+def test_a_copy_goes_on_alone_as_the_original_would() -> None:
+    """LateInputs re-runs from deep copies: a copy mid-slip continues exactly like the
+    original, and pushing into one leaves the other untouched."""
+    mon = _monitor_after_learning()
+    for k in range(30):  # into a slip of the left wheel
+        mon.push(12 + 0.02 * k, 0.02, 0.012 * (1.3 if k >= 20 else 1.0), 0.012, 0.0, 0.6, 0.0)
+    twin = copy.deepcopy(mon)
+    steps = [(12.6 + 0.02 * k, 0.02, 0.0156, 0.012, 0.0, 0.6, 0.0) for k in range(40)]
+    a = [mon.push(*s) for s in steps]
+    b = [twin.push(*s) for s in steps]  # after the original took them: nothing shared
+    assert a == b
+    assert (twin.fit.u, twin.fit.w, twin.episodes) == (mon.fit.u, mon.fit.w, mon.episodes)
 
 
 # -- through the fusion engine --------------------------------------------------------
