@@ -97,6 +97,11 @@ _F_AT = np.array(
 _F_BA = (3, 9, 14, 16)
 _Q_BIAS = np.array([i * (N_STATE + 1) for i in (BG, BA, KG, KD)])
 _Q_ALL = np.array([i * (N_STATE + 1) for i in (X, Y, YAW, V, BG, BA, KG, KD)])
+# The same as (row, column) index arrays: the matrices are set without a flat view per
+# call (a view kept instead would not survive the filter's deep copies).
+_F_RC, _Q_BIAS_RC, _Q_ALL_RC = (
+    np.unravel_index(i, (N_STATE, N_STATE)) for i in (_F_AT, _Q_BIAS, _Q_ALL)
+)
 
 
 @dataclass(frozen=True)
@@ -151,6 +156,16 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         self._H_w = np.zeros((1, N_STATE))
         self._H_w[0, BG] = -1.0
         self.d_offset = 0.0  # wheel travel dropped as slip (m)
+        # The noise's squares, once (the same numbers, without the look-ups per sample).
+        self._q_rates = (
+            n.gyro_bias_rw_rad_s_sqrt_s**2,
+            n.acc_bias_rw_m_s2_sqrt_s**2,
+            n.gyro_scale_rw_sqrt_s**2,
+            n.distance_scale_rw_sqrt_s**2,
+        )
+        self._q_xy = n.pos_rw_m_sqrt_s**2
+        self._q_v = (n.speed_rw_no_accel_m_s_sqrt_s**2, n.speed_rw_m_s_sqrt_s**2)
+        self._r_travel = n.wheel_travel_m**2
 
     # -- prediction ------------------------------------------------------------------
     def predict_x(
@@ -159,17 +174,23 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         dt, w_m, a_m, c_p, hold, accel = u
         if hold:
             return  # at rest the pose and speed do not move
-        x = self.x
-        _, _, yaw, v, _, bg, ba, kg, kd = x[:, 0].tolist()
+        self._move(self.x[:, 0].tolist(), dt, w_m, a_m, c_p, accel)
+
+    def _move(
+        self, xs: list[float], dt: float, w_m: float, a_m: float, c_p: float, accel: bool
+    ) -> None:
+        """``predict_x`` on the state's values ``xs`` (as floats: no numpy scalars)."""
+        px, py, yaw, v, d, bg, ba, kg, kd = xs
         w = (w_m - bg) * (1.0 + kg)
         a = a_m - ba if accel else 0.0
         s = (v + 0.5 * a * dt) * dt
         ym = yaw + 0.5 * w * dt
-        x[X, 0] += s * (1.0 + kd) * c_p * math.cos(ym)
-        x[Y, 0] += s * (1.0 + kd) * c_p * math.sin(ym)
+        x = self.x
+        x[X, 0] = px + s * (1.0 + kd) * c_p * math.cos(ym)
+        x[Y, 0] = py + s * (1.0 + kd) * c_p * math.sin(ym)
         x[YAW, 0] = yaw + w * dt
         x[V, 0] = v + a * dt
-        x[D, 0] += s
+        x[D, 0] = d + s
 
     def propagate(
         self,
@@ -184,19 +205,16 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         acceleration ``a_m`` (m/s^2) and ``c_p = cos(pitch)``; ``hold``: the chair is
         known still, only the biases wander; ``accel=False``: no forward acceleration is
         measured (``a_m`` ignored)."""
-        n = self.noise
-        q_bias = [
-            n.gyro_bias_rw_rad_s_sqrt_s**2 * dt,
-            n.acc_bias_rw_m_s2_sqrt_s**2 * dt,
-            n.gyro_scale_rw_sqrt_s**2 * dt,
-            n.distance_scale_rw_sqrt_s**2 * dt,
-        ]
+        r_bg, r_ba, r_kg, r_kd = self._q_rates
+        q_bias = [r_bg * dt, r_ba * dt, r_kg * dt, r_kd * dt]
         if hold:
             self.F = self._eye
-            Q = self._Q_hold
-            Q.reshape(-1)[_Q_BIAS] = q_bias
+            self.Q = self._Q_hold
+            self._Q_hold[_Q_BIAS_RC] = q_bias
+            self.P = self.P + self.Q  # at rest F is the identity, the state holds
         else:
-            _, _, yaw, v, _, bg, ba, kg, kd = self.x[:, 0].tolist()
+            xs = self.x[:, 0].tolist()
+            _, _, yaw, v, _, bg, ba, kg, kd = xs
             a = a_m - ba if accel else 0.0
             s = (v + 0.5 * a * dt) * dt
             wr = w_m - bg  # the rate before the scale correction
@@ -216,19 +234,18 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
             if not accel:
                 for i in _F_BA:
                     entries[i] = 0.0
-            F.reshape(-1)[_F_AT] = entries
-            Q = self._Q_move
-            q_xy = n.pos_rw_m_sqrt_s**2 * dt
-            q_v = n.speed_rw_m_s_sqrt_s if accel else n.speed_rw_no_accel_m_s_sqrt_s
-            Q.reshape(-1)[_Q_ALL] = [
+            F[_F_RC] = entries
+            q_xy = self._q_xy * dt
+            self._Q_move[_Q_ALL_RC] = [
                 q_xy,
                 q_xy,
-                (n.gyro_noise_rad_s * dt) ** 2,
-                q_v**2 * dt,
+                (self.noise.gyro_noise_rad_s * dt) ** 2,
+                self._q_v[1 if accel else 0] * dt,
                 *q_bias,
             ]
-        self.Q = Q
-        self.predict(u=(dt, w_m, a_m, c_p, hold, accel))
+            self.Q = Q = self._Q_move
+            self._move(xs, dt, w_m, a_m, c_p, accel)  # predict(), from the values at hand
+            self.P = F @ self.P @ F.T + Q
 
     def predict(
         self, u: tuple[float, float, float, float, bool, bool] = (0.0, 0.0, 0.0, 1.0, False, True)
@@ -263,12 +280,12 @@ class OdomEKF(ExtendedKalmanFilter):  # type: ignore[misc]
         """
         n, x, P = self.noise, self.x, self.P
         z = d_w - self.d_offset
-        v = x[V, 0]
-        hx = x[D, 0] - v * lead_s
+        v = x.item(V)  # (floats, not numpy scalars: the same numbers, faster)
+        hx = x.item(D) - v * lead_s
         H = self._H_d
         H[0, V] = -lead_s
-        r = n.wheel_travel_m**2 + (v * n.wheel_time_jitter_s) ** 2
-        s = P[D, D] - 2 * lead_s * P[D, V] + lead_s * lead_s * P[V, V] + r
+        r = self._r_travel + (v * n.wheel_time_jitter_s) ** 2
+        s = P.item(D, D) - 2 * lead_s * P.item(D, V) + lead_s * lead_s * P.item(V, V) + r
         y = z - hx
         if y * y >= n.gate_travel_chi2 * s:
             self.d_offset += y

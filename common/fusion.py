@@ -68,6 +68,10 @@ from .wheel_model import SlipMonitor, WheelModelConfig, WheelStep
 __all__ = ["FusionConfig", "FusionEngine"]
 
 Vec3 = tuple[float, float, float]
+# Plain ints for the per-sample paths (numpy indexes an IntEnum at half the speed), and the
+# flat indices of the pose's 3x3 covariance block.
+_X, _Y, _YAW, _V, _BG, _BA, _KG = (int(m) for m in (S.X, S.Y, S.YAW, S.V, S.BG, S.BA, S.KG))
+_COV_POSE = np.array([r * len(S) + c for r in range(3) for c in range(3)])
 
 
 @dataclass(frozen=True)
@@ -164,8 +168,8 @@ class FusionEngine:
         self.counts["imu"] += 1
         if s.mount_yaw_rad != self._frame_yaw or s.forward_known != self.forward:
             self._frame(s, t)
-        bg = self.ekf.x[S.BG, 0].item()
-        bg_sigma = math.sqrt(self.ekf.P[S.BG, S.BG])
+        bg = self.ekf.x.item(_BG)
+        bg_sigma = math.sqrt(self.ekf.P.item(_BG, _BG))
         self.stationary = self.rest.on_imu(t, w[0], w[1], w[2] - bg, *f, bg_sigma)
         gap = False
         if self.t is None:
@@ -296,7 +300,7 @@ class FusionEngine:
         bx, by = self.bias_xy
         wm = (wx - bx, wy - by, 0.5 * (w[2] + pw[2]))
         fm = (0.5 * (f[0] + pf[0]), 0.5 * (f[1] + pf[1]), 0.5 * (f[2] + pf[2]))
-        v = self.ekf.x[S.V, 0].item()
+        v = self.ekf.x.item(_V)
         wz = wm[2] - bg
         self.tilt.propagate(dt, (wm[0], wm[1], wz))
         # Turning, or just out of a turn: the IMU, off the turn centre, feels a centripetal and
@@ -370,9 +374,9 @@ class FusionEngine:
             mon.reset()
             step = WheelStep(missed + 0.5 * (d_l + d_r), False)
         else:
-            dpsi = psi - prev - x[S.BG, 0].item() * w.dt
-            dv = self._a_int - x[S.BA, 0].item() * self._w_dt if self.forward else None
-            step = mon.push(t_w, w.dt, d_l, d_r, dpsi, x[S.V, 0].item(), dv)
+            dpsi = psi - prev - x.item(_BG) * w.dt
+            dv = self._a_int - x.item(_BA) * self._w_dt if self.forward else None
+            step = mon.push(t_w, w.dt, d_l, d_r, dpsi, x.item(_V), dv)
         if step.slip:
             self._t_slip = t_w
             self.counts["slip"] += 1
@@ -486,16 +490,16 @@ class FusionEngine:
         wheels_ok = self._t_wheel is not None and t - self._t_wheel <= self.cfg.wheel_timeout_s
         return FusedOdometry(
             t=t,
-            x=x[S.X],
-            y=x[S.Y],
-            yaw=x[S.YAW],
+            x=x[_X],
+            y=x[_Y],
+            yaw=x[_YAW],
             roll=roll,
             pitch=pitch,
-            vx=x[S.V],
-            wz=0.0 if self.stationary else (self._w_last - x[S.BG]) * (1.0 + x[S.KG]),
-            cov_pose=tuple(P[:3, :3].ravel().tolist()),
-            var_vx=P[S.V, S.V].item(),
-            gyro_bias_rad_s=x[S.BG],
+            vx=x[_V],
+            wz=0.0 if self.stationary else (self._w_last - x[_BG]) * (1.0 + x[_KG]),
+            cov_pose=tuple(P.ravel()[_COV_POSE].tolist()),
+            var_vx=P.item(_V, _V),
+            gyro_bias_rad_s=x[_BG],
             stationary=self.stationary,
             slip=t - self._t_slip <= self.cfg.slip_hold_s,
             degraded=gap or not wheels_ok,

@@ -31,6 +31,11 @@ from .messages import FusedOdometry, ImuSample
 
 __all__ = ["Lookahead"]
 
+# Plain ints: numpy indexes an IntEnum at half the speed (this runs per IMU sample).
+_X, _Y, _YAW, _V, _BG, _BA, _KG, _KD = (
+    int(m) for m in (S.X, S.Y, S.YAW, S.V, S.BG, S.BA, S.KG, S.KD)
+)
+
 
 def _in_engine_axes(
     engine: FusionEngine, s: ImuSample, v: tuple[float, float, float]
@@ -74,8 +79,8 @@ class Lookahead:
         x = engine.ekf.x
         self._base = base
         self._t = engine.t
-        self._x, self._y, self._yaw = x[S.X, 0].item(), x[S.Y, 0].item(), x[S.YAW, 0].item()
-        self._v, self._wz = x[S.V, 0].item(), base.wz
+        self._x, self._y, self._yaw = x.item(_X), x.item(_Y), x.item(_YAW)
+        self._v, self._wz = x.item(_V), base.wz
         p = self._pending
         while p and p[0][0].t <= engine.t:
             p.popleft()
@@ -113,7 +118,7 @@ class Lookahead:
         """The forward acceleration at ``s``, low-passed (``tau_s``): a frame's vibration
         averages out of a fraction of a second, the chair's own speed changes do not."""
         fx = _in_engine_axes(engine, s, s.acc_m_s2)[0]
-        ba = engine.ekf.x[S.BA, 0].item()
+        ba = engine.ekf.x.item(_BA)
         a = fx - engine.g * engine.tilt.gravity_x() - ba if engine.forward else 0.0
         dt = s.t - self._a_t if self._a_t is not None else 0.0
         self._a_t = s.t
@@ -132,7 +137,7 @@ class Lookahead:
             return
         w = _in_engine_axes(engine, s, s.gyro_rad_s)
         x = engine.ekf.x
-        bg, kg, kd = (x[i, 0].item() for i in (S.BG, S.KG, S.KD))
+        bg, kg, kd = x.item(_BG), x.item(_KG), x.item(_KD)
         bx, by = engine.bias_xy
         w_v, c2 = engine.tilt.heading_rate((w[0] - bx, w[1] - by, w[2]))
         wz = (w_v - bg) * (1.0 + kg)
