@@ -46,7 +46,6 @@ class TimeMerger(Generic[T]):
         if len(set(names)) != len(names):
             raise ValueError(f"stream names must differ: {names}")
         self.max_wait_s = max_wait_s
-        self._order = {s: k for k, s in enumerate(names)}
         self._q: dict[str, deque[tuple[float, float, T]]] = {s: deque() for s in names}
         self.last_key = {s: float("-inf") for s in names}
         self._required = list(streams)
@@ -87,16 +86,22 @@ class TimeMerger(Generic[T]):
     def pop(self, now: float) -> list[tuple[str, T]]:
         """Everything that may be released now, in order, as ``(stream, item)``."""
         out: list[tuple[str, T]] = []
-        queues, order = self._q, self._order
+        queues, last, done, required = self._q, self.last_key, self._done, self._required
         while True:
-            heads = [(q[0][0], order[s], s) for s, q in queues.items() if q]
-            if not heads:
+            # The smallest head key; at equal keys the stream named first (the queues are
+            # in that order). Loops, not lists and generators: this runs per message.
+            s: str | None = None
+            key = 0.0
+            for name, q in queues.items():
+                if q and (s is None or q[0][0] < key):
+                    s, key = name, q[0][0]
+            if s is None:
                 break
-            key, _, s = min(heads)
-            blocked = any(
-                o != s and not queues[o] and o not in self._done and self.last_key[o] < key
-                for o in self._required
-            )
+            blocked = False
+            for o in required:
+                if o != s and not queues[o] and o not in done and last[o] < key:
+                    blocked = True
+                    break
             if blocked:
                 arrived = queues[s][0][1]
                 if self.max_wait_s is None or now - arrived < self.max_wait_s:
