@@ -66,17 +66,26 @@ def check_wheel_odometry(m: WheelOdometry) -> str | None:
         return "non_finite"
     if not math.isfinite(m.x + m.y + m.yaw + m.distance_m + m.left_m_s + m.right_m_s):
         return "non_finite"
-    if not 0 < m.dt <= MAX_INTERVAL_S:
+    dt, left, right, track = m.dt, m.left_m, m.right_m, m.track_width_m
+    if not 0 < dt <= MAX_INTERVAL_S:
         return "bad_interval"
-    extra = [v for v in (m.left_m, m.right_m, m.track_width_m) if v is not None]
-    if not math.isfinite(sum(extra)):
+    # The optional ones (None: not given) summed, as one finiteness test; plain branches,
+    # not lists and generators: this runs per wheel reading (1 kHz).
+    extra = 0.0
+    for v in (left, right, track):
+        if v is not None:
+            extra += v
+    if not math.isfinite(extra):
         return "non_finite"
-    if m.track_width_m is not None and not m.track_width_m > 0:
+    if track is not None and not track > 0:
         return "out_of_range"
-    steps = [abs(v) for v in (m.left_m, m.right_m) if v is not None]
+    top = MAX_SPEED_M_S  # every speed is finite by now: any one above the limit
     if (
-        max(abs(m.vx), abs(m.left_m_s), abs(m.right_m_s), *(d / m.dt for d in steps))
-        > (MAX_SPEED_M_S)
+        abs(m.vx) > top
+        or abs(m.left_m_s) > top
+        or abs(m.right_m_s) > top
+        or (left is not None and abs(left) / dt > top)
+        or (right is not None and abs(right) / dt > top)
         or abs(m.wz) > MAX_GYRO_RAD_S
     ):
         return "out_of_range"
