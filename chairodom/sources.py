@@ -5,7 +5,12 @@ and the encoder process simulate the same seeded run and play their own
 sensor on one schedule, ``start_at + lap * lap_s + (t_i - t_0)``; each sample
 is stamped with the host clock when it is emitted, as a driver would. With no
 ``start_at`` given, laps are aligned to multiples of the lap length on the
-wall clock, so processes started separately (compose) agree without talking.
+wall clock, so processes started separately (compose) agree without talking; a
+process joins the lap under way at its current route time, so a chair started
+alone moves at once instead of waiting for the next lap (up to a minute). The
+lap length is the same for every sensor (the route's duration plus a fixed
+``SIM_LAP_PAD_S``), whatever its rate: otherwise the wall-clock lap numbers
+(about 3e7 laps since 1970) would put each sensor at another place on the route.
 
 ``--source replay:DIR``: a recorded run at ``speed`` times real time, keeping
 the run's own timestamps; ``speed = 0`` emits as fast as the bus accepts.
@@ -29,6 +34,7 @@ Row = Sequence[float]
 
 
 HARDWARE = ("mpu9250", "serial", "gpio")
+SIM_LAP_PAD_S = 0.05  # between two laps of the simulated chair; longer than any sample period
 
 
 @dataclass(frozen=True)
@@ -67,9 +73,10 @@ class SourceOptions:
         """For a recorded run: one clock, the run's, for the IMU and the wheel process."""
         return {"speed": self.speed, "start_at": self.start_at, "laps": 1, "t0": min(first_times)}
 
-    def sim_schedule(self, duration_s: float, clock_offset_s: float, rate_hz: float) -> dict:
-        """For the simulated chair: real time, laps of the route end to end."""
-        lap_s = duration_s + 1.0 / rate_hz
+    def sim_schedule(self, duration_s: float, clock_offset_s: float) -> dict:
+        """For the simulated chair: real time, laps of the route end to end, one lap length
+        for every sensor (see the module's docstring)."""
+        lap_s = duration_s + SIM_LAP_PAD_S
         return {
             "speed": 1.0,
             "start_at": self.start_at,
@@ -117,7 +124,7 @@ def play(
     lap_s = lap_s if lap_s is not None else (rows[-1][0] - t0) / max(speed, 1e-9)
     if start_at is None:
         now = clock()
-        start_at = math.ceil(now / lap_s) * lap_s if laps is None else now
+        start_at = math.floor(now / lap_s) * lap_s if laps is None else now
     times = [r[0] for r in rows]
     lap, first = 0, True
     while laps is None or lap < laps:

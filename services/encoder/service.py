@@ -61,7 +61,7 @@ def _rows(o: EncoderServiceOptions) -> tuple[list, DiffDriveGeometry, str, dict]
     sim = simulate_run(src.sim_route, src.sim_seed, wheel_rate_hz=rate)
     geometry = geometry_of_meta(meta_from_dict(sim.meta, Path("<simulator>")))
     offset = sim.meta["simulation"]["truth"]["clock_offset_s"]
-    return sim.wheels.tolist(), geometry, "ticks", src.sim_schedule(sim.duration_s, offset, rate)
+    return sim.wheels.tolist(), geometry, "ticks", src.sim_schedule(sim.duration_s, offset)
 
 
 def _open_device(o: EncoderServiceOptions) -> SerialEncoderSource | GpioEncoderSource:

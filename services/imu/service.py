@@ -90,7 +90,7 @@ def _rows(o: ImuServiceOptions, cal: ImuCalibration | None) -> tuple[list, _Repl
     rate = src.sim_rate_hz or 100.0
     sim = simulate_run(src.sim_route, src.sim_seed, imu_rate_hz=rate)
     offset = sim.meta["simulation"]["truth"]["clock_offset_s"]
-    return sim.imu.tolist(), None, src.sim_schedule(sim.duration_s, offset, rate)
+    return sim.imu.tolist(), None, src.sim_schedule(sim.duration_s, offset)
 
 
 class _Imu:

@@ -1,0 +1,54 @@
+"""The simulated chair started alone moves at once, and its IMU and encoder processes,
+started apart, still play one route on one clock (``chairodom.sources.play``)."""
+
+from __future__ import annotations
+
+import pytest
+
+from chairodom.sim import simulate_run
+from chairodom.sources import SourceOptions, SourceSpec, play
+
+
+class FakeClock:
+    """Wall-clock time that moves only when ``play`` waits: no real sleeping."""
+
+    def __init__(self, now: float) -> None:
+        self.now = now
+
+    def __call__(self) -> float:
+        return self.now
+
+    def wait(self, timeout: float) -> bool:
+        self.now += timeout
+        return False
+
+
+def first_emissions(rows: list, schedule: dict, started: float, n: int = 3) -> list:
+    clock = FakeClock(started)
+    out = []
+    for i, row, at in play(rows, stopped=clock.wait, clock=clock, **schedule):
+        out.append((i, row[0], at))
+        if len(out) == n:
+            break
+    return out
+
+
+def test_the_sim_starts_at_once_and_both_sensors_agree_on_the_route_time() -> None:
+    src = SourceOptions(SourceSpec("sim"))
+    imu = simulate_run("seed-rectangle", 1, imu_rate_hz=100.0)
+    wheels = simulate_run("seed-rectangle", 1, wheel_rate_hz=50.0)
+    offset = imu.meta["simulation"]["truth"]["clock_offset_s"]
+    s_imu = src.sim_schedule(imu.duration_s, offset)
+    s_wheels = src.sim_schedule(wheels.duration_s, offset)
+    assert s_imu["lap_s"] == s_wheels["lap_s"]  # whatever the rates
+    lap_s = s_imu["lap_s"]
+    base = 1_800_000_000.0 // lap_s * lap_s
+    t_imu = base + 0.3 * lap_s  # the IMU container starts 30 % into a lap ...
+    t_wheels = t_imu + 2.7  # ... the encoder's 2.7 s later
+    got_imu = first_emissions(imu.imu.tolist(), s_imu, t_imu)
+    got_wheels = first_emissions(wheels.wheels.tolist(), s_wheels, t_wheels)
+    for got, started, period in ((got_imu, t_imu, 0.01), (got_wheels, t_wheels, 0.02)):
+        assert got[0][0] > 0  # joined the lap under way, not its start ...
+        assert got[0][2] - started <= period + 1e-6  # ... at once: the next sample
+        for _, t_row, at in got:  # emitted at the route time its row says, one clock
+            assert at - base == pytest.approx(t_row - offset, abs=1e-6)
