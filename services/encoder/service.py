@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import queue
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,8 +21,10 @@ from chairodom.services.shell import History, StartGate, pump_bus, pump_rows
 from chairodom.sources import SourceOptions
 
 if TYPE_CHECKING:
+    from chairodom.dataset import RunMeta
     from chairodom.hw.encoder_gpio import GpioEncoderSource
     from chairodom.hw.encoder_serial import SerialEncoderSource
+    from chairodom.sim import SimRun
 
 DEVICES = ("serial", "gpio")
 
@@ -38,9 +40,21 @@ class EncoderServiceOptions:
 
 def _geometry(meta_path: Path) -> DiffDriveGeometry:
     from chairodom.dataset import read_meta
-    from chairodom.replay import geometry_of_meta
 
     return geometry_of_meta(read_meta(meta_path))
+
+
+def geometry_of_meta(m: RunMeta) -> DiffDriveGeometry:
+    """chairodom.replay's (the fields of the same names), without importing the replay:
+    that alone took 2 s of a service's start."""
+    return DiffDriveGeometry(**{f.name: getattr(m, f.name) for f in fields(DiffDriveGeometry)})
+
+
+def sim_geometry(sim: SimRun) -> DiffDriveGeometry:
+    """The simulated chair's wheels."""
+    from chairodom.dataset import meta_from_dict
+
+    return geometry_of_meta(meta_from_dict(sim.meta, Path("<simulator>")))
 
 
 def _rows(o: EncoderServiceOptions) -> tuple[list, DiffDriveGeometry, str, dict]:
@@ -53,13 +67,11 @@ def _rows(o: EncoderServiceOptions) -> tuple[list, DiffDriveGeometry, str, dict]
         run = load_run(src.spec.path)  # type: ignore[arg-type]
         schedule = src.replay_schedule((run.imu.data[0, 0], run.wheels.data[0, 0]))
         return run.wheels.data.tolist(), geometry_of(run), run.wheel_kind, schedule
-    from chairodom.dataset import meta_from_dict
-    from chairodom.replay import geometry_of_meta
     from chairodom.sim import simulate_run
 
     rate = src.sim_rate_hz or 50.0
     sim = simulate_run(src.sim_route, src.sim_seed, wheel_rate_hz=rate)
-    geometry = geometry_of_meta(meta_from_dict(sim.meta, Path("<simulator>")))
+    geometry = sim_geometry(sim)
     offset = sim.meta["simulation"]["truth"]["clock_offset_s"]
     return sim.wheels.tolist(), geometry, "ticks", src.sim_schedule(sim.duration_s, offset)
 
