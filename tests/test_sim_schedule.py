@@ -52,3 +52,19 @@ def test_the_sim_starts_at_once_and_both_sensors_agree_on_the_route_time() -> No
         assert got[0][2] - started <= period + 1e-6  # ... at once: the next sample
         for _, t_row, at in got:  # emitted at the route time its row says, one clock
             assert at - base == pytest.approx(t_row - offset, abs=1e-6)
+
+
+def test_the_sim_imu_started_alone_is_calibrated_from_the_start() -> None:
+    """Joining a lap under way, most often moving, it cannot wait for a rest; under ``up``
+    (a shared start at the route's first rest) it still calibrates itself as before."""
+    from chairodom.bus import BusOptions
+    from chairodom.services.imu.service import ImuServiceOptions, _rows
+
+    alone = ImuServiceOptions(bus=BusOptions(), source=SourceOptions(SourceSpec("sim")))
+    *_, cal = _rows(alone, None)
+    assert cal is not None and cal.quality is not None and cal.quality.yaw_source == "driving"
+    under_up = ImuServiceOptions(
+        bus=BusOptions(), source=SourceOptions(SourceSpec("sim"), start_at=1.8e9, sim_laps=1)
+    )
+    *_, cal = _rows(under_up, None)
+    assert cal is None

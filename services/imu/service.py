@@ -4,7 +4,9 @@ Source -> ``sensors/imu/{imu}`` (raw, sensor frame); calibration ->
 ``imu/{imu}`` (base frame, biases removed); the calibration in use is served
 on ``calibration/imu/{imu}`` and announced there when it changes. It comes
 from ``--calibration FILE``; for a replayed run, from the run itself, exactly
-as the offline replay does; else from the stream: the IMU calibrates itself
+as the offline replay does; for the simulated chair started alone (joining its
+lap under way, see chairodom.sources), from a lap of its own route; else from the
+stream: the IMU calibrates itself
 (:class:`~chairodom.common.self_calibration.ImuSelfCalibration`), reading the
 wheel odometry on ``odom/wheels`` where an encoder service publishes it
 (rest needs still wheels, the mounting yaw their acceleration; with no wheel
@@ -33,6 +35,7 @@ from chairodom.common.messages import (
     ImuCalibration,
     ImuSample,
     RawImu,
+    RawWheels,
     WheelOdometry,
     decode,
     encode,
@@ -44,6 +47,7 @@ from chairodom.sources import SourceOptions
 
 if TYPE_CHECKING:
     from chairodom.hw.mpu9250 import Mpu9250Source
+    from chairodom.sim import SimRun
 
 __all__ = ["ImuServiceOptions", "run"]
 
@@ -70,8 +74,11 @@ class _Replayed:
     calibrations: list[ImuCalibration | None]
 
 
-def _rows(o: ImuServiceOptions, cal: ImuCalibration | None) -> tuple[list, _Replayed | None, dict]:
-    """The source's rows, a replayed run's own calibrated samples, and the play schedule."""
+def _rows(
+    o: ImuServiceOptions, cal: ImuCalibration | None
+) -> tuple[list, _Replayed | None, dict, ImuCalibration | None]:
+    """The source's rows, a replayed run's own calibrated samples, the play schedule and
+    the calibration to start with."""
     src = o.source
     if src.kind == "replay":
         from chairodom.dataset import load_run
@@ -84,13 +91,53 @@ def _rows(o: ImuServiceOptions, cal: ImuCalibration | None) -> tuple[list, _Repl
         samples, cals, _ = imu_outputs(run, o.imu, cal)
         # One schedule for every IMU of the run (and the encoder): they start together.
         schedule = src.replay_schedule((run.imu.data[0, 0], run.wheels.data[0, 0]))
-        return tables[o.imu].data.tolist(), _Replayed(samples, cals), schedule
+        return tables[o.imu].data.tolist(), _Replayed(samples, cals), schedule, cal
     from chairodom.sim import simulate_run
 
     rate = src.sim_rate_hz or 100.0
     sim = simulate_run(src.sim_route, src.sim_seed, imu_rate_hz=rate)
     offset = sim.meta["simulation"]["truth"]["clock_offset_s"]
-    return sim.imu.tolist(), None, src.sim_schedule(sim.duration_s, offset)
+    schedule = src.sim_schedule(sim.duration_s, offset)
+    if cal is None and src.start_at is None and not src.wait_start and src.sim_laps is None:
+        cal = _calibration_of_a_lap(sim)
+    return sim.imu.tolist(), None, schedule, cal
+
+
+SIM_CALIBRATION_S = 20.0  # a lap's first rest and drive: the mounting yaw known ("driving")
+
+
+def _calibration_of_a_lap(sim: SimRun) -> ImuCalibration | None:
+    """What this service learns of itself over the start of a lap of the simulated route
+    (the stage it runs live, fed the lap's IMU rows and wheel readings in time order), as
+    if calibrated on an earlier lap: a real chair's config/calibration.json. Started
+    alone (compose), the simulated chair joins the lap under way, most often moving:
+    without it the IMU would wait for the route's next rest, and the fusion with it.
+    Only the first ``SIM_CALIBRATION_S``, and not through chairodom.replay, whose import
+    alone took 2 s: the start is what this is for."""
+    from chairodom.services.encoder.service import sim_geometry
+    from chairodom.services.encoder.stage import EncoderStage
+
+    encoder = EncoderStage(sim_geometry(sim))
+    end = sim.imu[0, 0] + SIM_CALIBRATION_S
+    odometry = []
+    for i, (t, left, right) in enumerate(sim.wheels.tolist()):
+        if t >= end:
+            break
+        w = encoder.process(RawWheels(t=t, seq=i, left_ticks=int(left), right_ticks=int(right)))
+        if w is not None:
+            odometry.append(w)
+    learn = ImuSelfCalibration(imu_id="0")
+    stage = ImuStage(learn=learn)
+    j = 0
+    for i, (t, ax, ay, az, gx, gy, gz) in enumerate(sim.imu.tolist()):
+        if t >= end:
+            break
+        while j < len(odometry) and odometry[j].t < t:
+            stage.on_wheels(odometry[j])
+            j += 1
+        stage.process(RawImu(t=t, imu="0", seq=i, acc_m_s2=(ax, ay, az), gyro_rad_s=(gx, gy, gz)))
+    learn.adopt()
+    return learn.calibration()
 
 
 class _Imu:
@@ -251,7 +298,7 @@ def run(o: ImuServiceOptions) -> int:
     keys = o.bus.keys
     cal = load_calibration(o.calibration) if o.calibration else None
     live = o.source.kind in ("bus", "mpu9250")
-    rows, replayed, schedule = _rows(o, cal) if not live else ([], None, {})
+    rows, replayed, schedule, cal = _rows(o, cal) if not live else ([], None, {}, cal)
     device = None
     if o.source.kind == "mpu9250":  # the device first: a missing one is a clear error at once
         from chairodom.hw.mpu9250 import open_mpu9250
