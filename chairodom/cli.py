@@ -23,6 +23,9 @@ if TYPE_CHECKING:
 
 __all__ = ["main"]
 
+# Imported only by the commands that need them: the eval extra, not on the chair's image.
+EVAL_EXTRA = ("matplotlib", "rosbags", "foxglove")
+
 
 def _replay(args: argparse.Namespace) -> int:
     from chairodom.calibration_store import load_calibration
@@ -688,6 +691,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.fn(args))
     except ChairodomError as err:
         print(f"chairodom: error: {err}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] not in EVAL_EXTRA:
+            raise
+        print(
+            f"chairodom: error: {args.command} needs {err.name}, which is in the eval extra: "
+            "pip install 'chairodom[eval]' (the chair's image leaves it out)",
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt:
         return 130
