@@ -16,7 +16,11 @@
 #   docker compose --env-file config/secure/compose.env --profile hardware up
 
 x-chairodom: &chairodom
-  build: .
+  build:
+    context: .
+    args:   # see Dockerfile; docs/containers.md for a build with no registry
+      BASE: "${CHAIRODOM_BASE:-python:3.11-slim}"
+      PIP_ARGS: "${CHAIRODOM_PIP_ARGS:-}"
   image: chairodom:latest
   restart: unless-stopped
   environment:
@@ -95,6 +99,13 @@ services:
 
   evaluate:
     <<: *chairodom
+    build:
+      context: .
+      args:
+        BASE: "${CHAIRODOM_BASE:-python:3.11-slim}"
+        PIP_ARGS: "${CHAIRODOM_PIP_ARGS:-}"
+        EXTRAS: "[eval]"   # --plot needs matplotlib, which the chair's image leaves out
+    image: chairodom:eval
     restart: "no"
     depends_on: []
     profiles: ["offline"]
