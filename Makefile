@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= demo-out
 
-.PHONY: all venv demo demo-offline test lint bench clean
+.PHONY: all venv demo demo-offline test test-compose lint bench clean
 
 all: test
 
@@ -36,8 +36,15 @@ lint: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest
 
+# docker-compose.yml for real: build the image, run the sim and secure stacks on podman
+# (Debian's docker-compose 1.29 on its Docker API), check them from the host. Root; a few
+# minutes (the first run also bootstraps a Debian base when no registry has python:3.11-slim).
+test-compose: $(STAMP)
+	CHAIRODOM_COMPOSE=1 PYTHON=$(BIN)/python $(BIN)/python -m pytest -s -p no:randomly \
+		tests/test_compose_stack.py
+
 bench: $(STAMP)
 	$(BIN)/chairodom bench replay
 
 clean:
-	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache .ruff_cache build *.egg-info
+	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache .ruff_cache build *.egg-info wheels/*.whl
