@@ -26,6 +26,9 @@ x-chairodom: &chairodom
   environment:
     PYTHONUNBUFFERED: "1"
     CHAIRODOM_ZENOH_CONFIG: "${CHAIRODOM_ZENOH_CONFIG:-}"   # secure mode: the chair's client config
+    # A service that cannot start (a device missing or not answering) waits this long
+    # before it exits: podman's restart policy has no backoff of its own.
+    CHAIRODOM_ERROR_PAUSE_S: "${CHAIRODOM_ERROR_PAUSE_S:-10}"
   volumes:
     - ${CHAIRODOM_CONFIG:-./config}:/etc/chairodom:ro   # calibration.json, meta.json
   depends_on: [router]
@@ -37,6 +40,7 @@ services:
     environment:
       PYTHONUNBUFFERED: "1"
       CHAIRODOM_ROUTER_CONFIG: "${CHAIRODOM_ROUTER_CONFIG:-}"   # secure mode: TLS, users, ACL
+      CHAIRODOM_ERROR_PAUSE_S: "${CHAIRODOM_ERROR_PAUSE_S:-10}"
     command: ["router", "--listen", "${CHAIRODOM_LISTEN:-tcp/0.0.0.0:7447}"]
     ports:
       - "${ROUTER_PORT:-7447}:${CHAIRODOM_PORT:-7447}"
@@ -107,6 +111,8 @@ services:
         EXTRAS: "[eval]"   # --plot needs matplotlib, which the chair's image leaves out
     image: chairodom:eval
     restart: "no"
+    environment:   # run once: an error exits at once
+      PYTHONUNBUFFERED: "1"
     depends_on: []
     profiles: ["offline"]
     volumes:
@@ -117,6 +123,8 @@ services:
   simulate:
     <<: *chairodom
     restart: "no"
+    environment:   # run once: an error exits at once
+      PYTHONUNBUFFERED: "1"
     depends_on: []
     profiles: ["offline"]
     volumes:

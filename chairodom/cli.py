@@ -10,7 +10,9 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -681,6 +683,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _pause_before_exit() -> None:
+    """Under a restart policy with no backoff (podman restarts a failed container at once:
+    39 times in 30 s), a service that cannot start would spin; CHAIRODOM_ERROR_PAUSE_S
+    (compose sets 10) waits that long before the exit instead. SIGTERM still ends it."""
+    pause = float(os.environ.get("CHAIRODOM_ERROR_PAUSE_S") or 0)
+    if pause > 0:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        time.sleep(pause)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(
@@ -690,7 +702,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.fn(args))
     except ChairodomError as err:
-        print(f"chairodom: error: {err}", file=sys.stderr)
+        print(f"chairodom: error: {err}", file=sys.stderr, flush=True)
+        _pause_before_exit()
         return 2
     except ModuleNotFoundError as err:
         if (err.name or "").split(".")[0] not in EVAL_EXTRA:

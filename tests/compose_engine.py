@@ -55,6 +55,13 @@ class Engine:
     def podman(self, *args: str, timeout: float = 120, check: bool = True) -> str:
         return self.run("podman", *args, timeout=timeout, check=check)
 
+    def logs(self, container: str, tail: int = 20) -> str:
+        """A container's output: podman logs gives its stderr on stderr."""
+        out = subprocess.run(["podman", "logs", "--tail", str(tail), container], env=self.env,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             timeout=30, check=False)  # fmt: skip
+        return out.stdout
+
     def base_image(self) -> tuple[str, str]:
         """(BASE, PIP_ARGS): python:3.11-slim if it can be pulled, else the local Debian
         base (its root file system cached in /var/tmp) and the host's wheels."""

@@ -69,7 +69,7 @@ class Stack:
                                    "--format", "{{.Names}} {{.Status}}")  # fmt: skip
         out = [names]
         for name in [ln.split()[0] for ln in names.splitlines() if ln.strip()]:
-            tail = self.engine.podman("logs", "--tail", "5", name, check=False)
+            tail = self.engine.logs(name, 5)
             out.append(f"--- {name}\n{tail}")
         return "\n".join(out)
 
@@ -155,16 +155,21 @@ def test_sim_up_gives_fused_poses_at_the_imu_rate_within_10_s(stack: Stack) -> N
         t_ret = time.monotonic() - t_up
         assert wait_for(lambda: listener.samples("odom/fused"), 30.0), stack.logs()
         first = listener.samples("odom/fused")[0][0] - t_up
-        starts = {}
+        t0 = time.monotonic()
+        time.sleep(5.0)
+        starts = {}  # health comes each second: a service's start, to within a second
         for name in ("imu", "encoder", "fusion"):
             seen = listener.samples(f"health/{name}")
             if seen:
                 starts[name] = round(seen[0][0] - t_up, 2)
-        t0 = time.monotonic()
-        time.sleep(5.0)
+        streams = ("sensors/imu", "sensors/wheels")
+        raw = {
+            k: round(listener.samples(k)[0][0] - t_up, 2) for k in streams if listener.samples(k)
+        }
         n = len([g for g in listener.samples("odom/fused") if t0 <= g[0] < t0 + 5.0])
         print(f"\nup -d returned after {t_ret:.1f} s; first fused pose {first:.1f} s after up; "
-              f"first health (cold start incl. up): {starts}; {n / 5.0:.1f} fused/s")  # fmt: skip
+              f"first health (cold start incl. up): {starts}; first raw samples {raw}; "
+              f"{n / 5.0:.1f} fused/s")  # fmt: skip
         assert first <= 10.0, f"the first fused pose {first:.1f} s after up"
         assert n / 5.0 >= 0.9 * IMU_HZ
         last = fused(listener.samples("odom/fused")[-1][2])
@@ -315,3 +320,36 @@ def test_secure_profile_tls_and_acl_in_containers(stack: Stack) -> None:
         viewer.close()
         chair.close()
         stack.compose("--profile", "sim", "down", "-v", "--timeout", "2", env_file=env_file)
+
+
+def test_hardware_profile_fails_well_without_the_devices(stack: Stack) -> None:
+    """Missing devices: the engine refuses each service, naming its device, and compose
+    exits 1. A device that is there but not the right one: the service says so in one
+    line and waits CHAIRODOM_ERROR_PAUSE_S before it exits, so the restart policy
+    restarts it that often instead of at once (podman has no backoff of its own)."""
+    if any(Path(d).exists() for d in ("/dev/i2c-1", "/dev/ttyACM0")):
+        pytest.skip("this machine has an I2C bus or a serial board")
+    compose = ["docker-compose", "-f", str(ROOT / "docker-compose.yml"), "--profile", "hardware"]
+    try:
+        up = subprocess.run([*compose, "up", "-d"], env=stack.engine.env, capture_output=True,
+                            text=True, timeout=180, check=False)  # fmt: skip
+        refused = [ln for ln in up.stderr.splitlines() if ln.startswith("ERROR: for imu ")]
+        refused += [ln for ln in up.stderr.splitlines() if ln.startswith("ERROR: for encoder ")]
+        print(f"\nhardware up: exit {up.returncode}; " + "; ".join(refused))
+        assert up.returncode != 0
+        assert "/dev/i2c-1" in up.stderr and "/dev/ttyACM0" in up.stderr
+        pause, span = 3.0, 15.0
+        env = dict(stack.engine.env, ENCODER_PORT="/dev/null", CHAIRODOM_ERROR_PAUSE_S=str(pause))
+        subprocess.run([*compose, "up", "-d", "--no-deps", "encoder"], env=env,
+                       capture_output=True, text=True, timeout=180, check=True)  # fmt: skip
+        time.sleep(span)
+        name = stack.container("encoder")
+        n = int(stack.engine.podman("inspect", name, "--format", "{{.RestartCount}}"))
+        lines = set(stack.engine.logs(name).splitlines())
+        print(f"encoder on /dev/null: {n} restarts in {span:.0f} s with a {pause:.0f} s pause; "
+              f"says {sorted(lines)}")  # fmt: skip
+        assert n <= span / pause
+        assert any("/dev/ttyACM0" in ln for ln in lines)
+    finally:
+        subprocess.run([*compose, "down", "-v", "--timeout", "2"], env=stack.engine.env,
+                       capture_output=True, timeout=120, check=False)  # fmt: skip
