@@ -78,11 +78,12 @@ class Engine:
         self.times["base_s"] = time.monotonic() - t
         t = time.monotonic()
         wheels = ROOT / "wheels"
-        for old in wheels.glob("chairodom-*.whl"):
-            old.unlink()  # always this tree's code
         pip = [os.environ.get("PYTHON", "python3"), "-m", "pip", "wheel", "-q"]
         self.run(*pip, "--disable-pip-version-check", "-w", str(wheels), str(ROOT),
                  "setuptools>=77", "wheel", timeout=600)  # fmt: skip
+        for own in wheels.glob("chairodom-*.whl"):
+            own.unlink()  # the image builds the tree's code itself; wheels/ stays the same
+            # from run to run, and so does the build's cache
         self.times["wheels_s"] = time.monotonic() - t
         return base, "--no-index --find-links /tmp/wheels"
 
