@@ -40,7 +40,7 @@ test: lint
 # (Debian's docker-compose 1.29 on its Docker API), check them from the host. Root; a few
 # minutes (the first run also bootstraps a Debian base when no registry has python:3.11-slim).
 test-compose: $(STAMP)
-	CHAIRODOM_COMPOSE=1 PYTHON=$(BIN)/python $(BIN)/python -m pytest -s -p no:randomly \
+	CHAIRODOM_COMPOSE=1 PYTHON=$(BIN)/python $(BIN)/python -m pytest -s \
 		tests/test_compose_stack.py
 
 bench: $(STAMP)
