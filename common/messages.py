@@ -39,8 +39,13 @@ SCHEMA_VERSION = 1
 Vec3 = tuple[float, float, float]
 
 
-class Message(msgspec.Struct, kw_only=True):
-    """Common header: time stamp and schema version."""
+class Message(msgspec.Struct, kw_only=True, gc=False):
+    """Common header: time stamp and schema version.
+
+    Not tracked by the garbage collector (``gc=False``, inherited): a message holds
+    numbers, strings and containers of them, never a cycle, and the fusion keeps tens
+    of thousands of them (10 s of inputs at 1 kHz for late ones) that every full
+    collection would otherwise walk."""
 
     t: float  # s, run clock
     schema: int = SCHEMA_VERSION

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -85,7 +86,10 @@ def run(o: FusionServiceOptions) -> int:
             save = None if o.state is None else shell.save
             io = LoopIO(shell.publish, shell.ask, _fetcher(session, keys), shell.report, save)
             loop = FusionLoop(o.loop(), io, cals, resume=_load_state(o.state))
-            _run(loop, shell.inbox, stop)
+            try:
+                _run(loop, shell.inbox, stop)
+            finally:
+                shell.writer.close()
         finally:
             for sub in subs:
                 sub.undeclare()
@@ -101,6 +105,7 @@ class _Shell:
         self.inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         self.health = Health(session, self.keys, "fusion")
         self.pub = publisher(session, self.keys.odom_fused(), lossless=o.max_wait_s is None)
+        self.writer = _StateWriter(o.state)
 
     def feed(self, kind: str) -> Callable[[zenoh.Sample], None]:
         return lambda s: self.inbox.put((kind, s.payload.to_bytes()))
@@ -130,11 +135,16 @@ class _Shell:
         self.health.report(counts, status=status, last_error=err, force=True)
 
     def save(self, cp: FusionCheckpoint) -> None:
-        _save_state(self.o.state, cp)  # type: ignore[arg-type]
+        self.writer.put(cp)
+
+
+BATCH = 64  # inputs taken before the filter's work (each goes out ahead at once)
 
 
 def _run(loop: FusionLoop, inbox: queue.SimpleQueue[tuple[str, bytes]], stop: StopFlag) -> None:
-    """The inbox into the loop, with the arrival times, until stopped or the run is over."""
+    """The inbox into the loop, with the arrival times, until stopped or the run is over.
+    What has arrived meanwhile is taken in one go (up to ``BATCH``) before the loop's
+    step: at 1 kHz the step's work (release, settle, health) is paid once per burst."""
     while not stop:
         try:
             kind, payload = inbox.get(timeout=loop.timeout(time.monotonic()))
@@ -143,6 +153,12 @@ def _run(loop: FusionLoop, inbox: queue.SimpleQueue[tuple[str, bytes]], stop: St
         now = time.monotonic()
         if kind:
             loop.take(kind, payload, now)
+            for _ in range(BATCH - 1):
+                try:
+                    kind, payload = inbox.get_nowait()
+                except queue.Empty:
+                    break
+                loop.take(kind, payload, now)
         if loop.step(now, inbox.empty()):
             time.sleep(0.05)  # the final health report on its way
             why = loop.incomplete()
@@ -163,6 +179,46 @@ def _fetcher(session: zenoh.Session, keys: Keys) -> Callable[[str, float], list[
         return []
 
     return fetch
+
+
+class _StateWriter:
+    """The checkpoint written by a thread of its own: the write and rename take a few
+    milliseconds of wall time (6 ms here), which on the loop would hold every fused pose
+    of that moment. Only the newest checkpoint waiting is written."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self._latest: FusionCheckpoint | None = None
+        self._ready = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._work, name="fusion-state", daemon=True)
+        if path is not None:
+            self._thread.start()
+
+    def put(self, cp: FusionCheckpoint) -> None:
+        with self._ready:
+            self._latest = cp
+            self._ready.notify()
+
+    def close(self) -> None:
+        """Write what is waiting, then stop."""
+        with self._ready:
+            self._closed = True
+            self._ready.notify()
+        if self._thread.is_alive():
+            self._thread.join(5.0)
+
+    def _work(self) -> None:
+        while True:
+            with self._ready:
+                while self._latest is None and not self._closed:
+                    self._ready.wait()
+                cp, self._latest = self._latest, None
+                closed = self._closed
+            if cp is not None:
+                _save_state(self.path, cp)  # type: ignore[arg-type]
+            if closed:
+                return
 
 
 def _load_state(path: Path | None) -> FusionCheckpoint | None:
