@@ -170,21 +170,43 @@ def test_inputs_before_the_calibration_wait_and_the_filter_starts_at_the_first_s
     assert loop.before_start == sum(1 for _, w in wheels if w.t < 1.0)
 
 
-def test_an_imu_that_never_calibrates_is_left_out_after_5_s() -> None:
-    """Two IMUs, only the first calibrates: the start waits 5 s of its stamps for the
-    second, then fuses the first alone, from its first sample."""
+@pytest.mark.parametrize("max_wait_s", [0.5, None])
+def test_an_imu_that_never_calibrates_is_left_out(max_wait_s: float | None) -> None:
+    """Two IMUs, only the first calibrates. Live, the start waits 5 s of its stamps for
+    the second; waiting for certainty (a replay as fast as possible, where the arrival
+    order says nothing), until the second's stream ends. Either way the first is fused
+    alone, from its first sample: the same poses."""
     msgs = _stream(1.0, 8.0, imus=("0", "1"))
     out = _Out()
-    loop = _loop(out, imus=("0", "1"))
+    loop = _loop(out, imus=("0", "1"), max_wait_s=max_wait_s)
     loop.take("cal", encode(_cal("0")), 0.0)
     for kind, m in msgs:
-        loop.take(kind, encode(m), m.t)
-        loop.step(m.t, True)
+        if kind != "imu:1":  # its service publishes nothing before it is calibrated
+            loop.take(kind, encode(m), m.t)
+            loop.step(m.t, True)
         if m.t < 5.99:
             assert not out.poses, m.t
+    assert bool(out.poses) is (max_wait_s is not None)
     assert _end(loop, 9.0, ("imu", "imu1", "encoder"))
+    assert loop.left_out == ["1"]
     assert out.poses[0].t == 1.0 and out.poses[-1].t == 8.0
-    assert len(out.poses) == round(7.0 / IMU_DT) + 1
+    assert sorted({p.t for p in out.poses}) == [m.t for k, m in msgs if k == "imu:0"]
+
+
+def test_a_late_calibration_is_judged_by_its_stamp() -> None:
+    """Waiting for certainty, the second IMU's calibration arriving after the first
+    IMU's samples (its service was slower): stamped 2 s after the first's first sample
+    it joins; stamped 6 s after, it is left out."""
+    for late_s, joins in ((2.0, True), (6.0, False)):
+        out = _Out()
+        loop = _loop(out, imus=("0", "1"))
+        loop.take("cal", encode(_cal("0")), 0.0)
+        for kind, m in _stream(1.0, 8.0):
+            loop.take(kind, encode(m), 0.0)
+        assert loop.stage is None
+        cal1 = msgspec.structs.replace(_cal("1"), t=1.0 + late_s)
+        loop.take("cal", encode(cal1), 0.0)
+        assert loop.stage is not None and (loop.left_out == []) is joins
 
 
 def test_a_finite_run_ends_only_at_its_sources_done() -> None:

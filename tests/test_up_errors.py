@@ -128,7 +128,7 @@ def test_stderr_is_copied_unchanged(monkeypatch: pytest.MonkeyPatch) -> None:
 # -- on a real router --------------------------------------------------------------------
 
 
-def test_a_malformed_dataset_fails_at_once_naming_the_imu(run_dir: Path, tmp_path: Path) -> None:
+def test_a_malformed_dataset_fails_at_once_with_its_error(run_dir: Path, tmp_path: Path) -> None:
     bad = tmp_path / "bad"
     bad.mkdir()
     for f in run_dir.iterdir():
@@ -142,7 +142,10 @@ def test_a_malformed_dataset_fails_at_once_naming_the_imu(run_dir: Path, tmp_pat
     assert code == 2 and took < 15, err
     last = _last(err)
     assert last.startswith("chairodom: error: "), err
-    assert re.search(r"\bimu\b.* exited with 2 before .* came up: ", last), last
+    # Both replay sources read the run (the encoder needs the IMU's first stamp for their
+    # shared clock): the first to exit is named, with the dataset's error.
+    assert re.search(r"\b(imu|encoder|imu and encoder) exited with 2 before (it|they) came up: ",
+                     last), last  # fmt: skip
     assert "imu.csv:1: columns time,a,b,c,d,e,f; expected t,ax" in last, last
     # the child's own error line came through too, before up's
     assert err.count("imu.csv:1: columns time,a,b,c,d,e,f") >= 2, err

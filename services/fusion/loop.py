@@ -9,10 +9,12 @@ one time order (:mod:`chairodom.common.merge`): wheel readings at their true ins
 ``t - wheel_latency_s``, the IMUs first at ties (in the order given; the first IMU sets
 the output rate), absolute pose fixes (never waited for) where their time puts them.
 
-- **Start.** The filter starts at the first IMU's first calibrated sample, once every
-  IMU has its calibration, or the first has had one for ``wait_others_s`` of its stamps
-  (an IMU that never rests is left out); what came meanwhile (the last ``HOLD_S``), it
-  takes then, from that sample's stamp on. A restarted fusion goes on from its
+- **Start.** The filter starts at the first IMU's first calibrated sample, with each
+  further IMU whose calibration is stamped within ``wait_others_s`` of it (by the
+  stamps: the arrival order of a replay as fast as possible does not decide; an IMU
+  that never rests is left out when its stream ends, or live when the first IMU's
+  samples are that far on); what came meanwhile (live: the last ``HOLD_S``), it takes
+  then, from that sample's stamp on. A restarted fusion goes on from its
   checkpoint, with what the sources published since, from their histories.
 - **Order.** A sample waits up to ``max_wait_s`` (0.5 s) for the other streams: past the
   wheels' latency and period, so the filter sees the offline replay's order. With
@@ -159,7 +161,9 @@ class FusionLoop:
         self.latency = 0.0
         self.cals: dict[str, ImuCalibration] = {}
         self.pending: deque[tuple[str, Payload, float]] = deque()  # inputs before the start
-        self.first_cal_t: float | None = None  # the first IMU's first stamp once calibrated
+        self.first_primary_t: float | None = None  # the first IMU's first (calibrated) sample
+        self.last_primary_t = -math.inf  # and its newest before the start
+        self.left_out: list[str] = []  # further IMUs not calibrated in time
         self.t_start: float | None = None  # the stamp the filter starts at
         self.before_start = 0  # inputs stamped before it: dropped
         self.rejected_decode = 0
@@ -248,37 +252,52 @@ class FusionLoop:
         return [i for i in self.o.imus if i not in self.cals]
 
     def _calibration(self, cal: ImuCalibration, now: float) -> None:
-        """One IMU's calibration; with all of them, the stage starts."""
+        """One IMU's calibration; the stage starts once it is known which join."""
         if self.stage is not None or cal.imu not in self.o.imus or cal.imu in self.cals:
             return
         self.cals[cal.imu] = cal
         log.info("calibration of IMU %s received", cal.imu)
-        if not self._missing():
-            self._make_stage(now)
+        self._try_start(now)
 
-    def _waited_for_others(self, payload: Payload) -> bool:
-        """A first-IMU input while others lack their calibration: True once the first
-        has been calibrated for ``wait_others_s`` of its stamps."""
-        if self.o.imus[0] not in self.cals:
+    def _joins(self, imu: str) -> bool | None:
+        """Whether a further IMU joins the start (None: not known yet). By the stamps, so
+        that the arrival order (a replay as fast as possible) does not decide: it joins
+        if its calibration is stamped within ``wait_others_s`` of the first IMU's first
+        calibrated sample; not if it is later, or its stream ended without one, or
+        (live, where nothing is waited for long) the first IMU's samples are that far on."""
+        t0 = self.first_primary_t
+        cal = self.cals.get(imu)
+        if cal is not None:
+            return None if t0 is None else cal.t < t0 + self.o.wait_others_s
+        stream = f"imu:{imu}"
+        if stream in self.ending or self.merger.ended(stream):
             return False
-        t = _decoded(payload, ImuSample).t
-        if not math.isfinite(t):
+        live_on = self.o.max_wait_s is not None and t0 is not None
+        if live_on and self.last_primary_t - t0 >= self.o.wait_others_s:  # type: ignore[operator]
             return False
-        if self.first_cal_t is None:
-            self.first_cal_t = t
-        return t - self.first_cal_t >= self.o.wait_others_s
+        return None
+
+    def _try_start(self, now: float) -> None:
+        if self.stage is not None or self.o.imus[0] not in self.cals:
+            return
+        joins = {i: self._joins(i) for i in self.o.imus[1:]}
+        if any(j is None for j in joins.values()):
+            return
+        self.left_out = [i for i, j in joins.items() if not j]
+        self._make_stage(now)
 
     def _make_stage(self, now: float) -> None:
-        """The stage, with the calibrations there are (a restarted fusion from its
-        checkpoint, then what the sources published meanwhile); the inputs held go in
-        once the first IMU's first sample is there."""
-        first, *more = (self.cals[i] for i in self.o.imus if i in self.cals)
-        if self._missing():
-            log.warning("IMU %s has no calibration after %.0f s: fusing without it",
-                        ",".join(self._missing()), self.o.wait_others_s)  # fmt: skip
+        """The stage, with the IMUs that join (a restarted fusion from its checkpoint,
+        then what the sources published meanwhile); the inputs held go in once the first
+        IMU's first sample is there."""
+        first, *more = (self.cals[i] for i in self.o.imus if i not in self.left_out)
+        if self.left_out:
+            log.warning("IMU %s not calibrated within %.0f s of the first: fusing without it",
+                        ",".join(self.left_out), self.o.wait_others_s)  # fmt: skip
         self.stage = FusionStage(first, self.cfg, more, keep_s=self.o.keep_s)
         self.latency = first.wheel_latency_s
-        log.info("fusing IMUs %s (wheel latency %.3f s)", ",".join(self.cals), self.latency)
+        ids = [i for i in self.o.imus if i not in self.left_out]
+        log.info("fusing IMUs %s (wheel latency %.3f s)", ",".join(ids), self.latency)
         if self.resume is not None:
             self.stage.engine.resume(self.resume)
             f = self.resume.fused
@@ -286,21 +305,31 @@ class FusionLoop:
                      f.x, f.y, f.yaw, f.t)  # fmt: skip
             self.t_start = self.resume.t  # it goes on from there
             self._replay_history(self.resume.t, now)
-        if self.t_start is not None or any(k == self.primary for k, _, _ in self.pending):
+        if self.t_start is not None or self.first_primary_t is not None:
             self._flush()
 
     def _hold(self, kind: str, payload: Payload, now: float) -> None:
-        """An input before the filter can take it: kept (``HOLD_S`` of arrivals)."""
+        """An input before the filter can take it: kept (live: ``HOLD_S`` of arrivals;
+        waiting for certainty, all of them, as the decision may wait for the end)."""
         q = self.pending
         q.append((kind, payload, now))
-        while q[0][2] < now - HOLD_S:
+        while self.o.max_wait_s is not None and q[0][2] < now - HOLD_S:
             q.popleft()
             self.before_start += 1
         if kind != self.primary:
             return
-        if self.stage is None and len(self.o.imus) > 1 and self._waited_for_others(payload):
-            self._make_stage(now)
-        elif self.stage is not None:
+        try:
+            t = _decoded(payload, ImuSample).t
+        except DecodeError:
+            return  # refused and counted when taken
+        if not math.isfinite(t):
+            return
+        if self.first_primary_t is None:
+            self.first_primary_t = t
+        self.last_primary_t = max(self.last_primary_t, t)
+        if self.stage is None:
+            self._try_start(now)
+        else:
             self._flush()
 
     def _flush(self) -> None:
@@ -367,6 +396,7 @@ class FusionLoop:
             if h.status == "done":  # the end, once its data in flight have come
                 self.ending.setdefault(stream, now)
                 self.vanished.pop(stream, None)
+                self._try_start(now)  # an IMU that ends uncalibrated is left out
         elif kind in ("gone", "alive"):
             self._liveliness(kind == "gone", self.sources.get(_name(payload)), now)
         elif kind not in self.merger.last_key:
