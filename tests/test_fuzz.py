@@ -152,7 +152,10 @@ def test_malformed_payloads_are_counted_and_never_fatal(service: str, tmp_path) 
 
         def accounted() -> int:
             c = health[-1].counts
-            return sum(c.get(k, 0) for k in ("received", "rejected_decode", "from_history"))
+            # the fusion holds what comes before its first IMU sample (pending), and drops
+            # what is stamped before it (before_start)
+            keys = ("received", "rejected_decode", "from_history", "pending", "before_start")
+            return sum(c.get(k, 0) for k in keys)
 
         @settings(max_examples=12, deadline=None, database=None,
                   suppress_health_check=list(HealthCheck))  # fmt: skip

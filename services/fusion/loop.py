@@ -234,15 +234,16 @@ class FusionLoop:
     def counts(self) -> dict[str, int]:
         """The health counters (the stage's, the engine's, the loop's)."""
         st, m = self.stage, self.merger
+        held = {"pending": len(self.pending), "before_start": self.before_start}
         if st is None:
-            return {"pending": len(self.pending)}
+            return held
         return (
-            st.counts.as_dict()
+            held
+            | st.counts.as_dict()
             | {f"engine_{k}": v for k, v in st.engine.counts.items()}
             | {"rejected_decode": self.rejected_decode, "released_late": m.released_late}
             | {"reordered": m.reordered, "from_history": self.from_history}
             | {"filled": self.filled, "unfilled": self.unfilled}
-            | {"before_start": self.before_start}
             | st.late_counts()
         )
 
