@@ -16,6 +16,7 @@ never passes for a complete one.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import queue
@@ -86,6 +87,8 @@ def run(o: FusionServiceOptions) -> int:
             save = None if o.state is None else shell.save
             io = LoopIO(shell.publish, shell.ask, _fetcher(session, keys), shell.report, save)
             loop = FusionLoop(o.loop(), io, cals, resume=_load_state(o.state))
+            gc.collect()
+            gc.freeze()  # what start-up made (modules, numpy, zenoh) is never walked again
             try:
                 _run(loop, shell.inbox, stop)
             finally:
