@@ -17,17 +17,15 @@ and the pose advances on the exact circular arc (REP-103 signs):
 falling back to the midpoint straight line when ``|dyaw|`` is tiny, where the
 arc formula loses precision.
 
-A counter's speeds are its travel over its last interval, or over the last readings
-that span half the usual interval, referred to that span's middle: readings a host
-stamps on arrival can come in bursts microseconds apart (a scheduler or USB hiccup),
-where one count over one interval reads as tens of m/s. Regular readings are each
-their own interval, as before.
+A counter's speeds are its travel over its interval, taken as at least half the usual
+interval: readings a host stamps on arrival can come in bursts microseconds apart (a
+scheduler or USB hiccup), where one count over one interval reads as tens of m/s.
+Regular readings use their own interval, as before.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 from .errors import ConfigError
@@ -101,35 +99,21 @@ class WheelOdometer:
         self._prev: RawWheels | None = None
         self.x = self.y = self.yaw = 0.0
         self.distance_m = self.travel_m = 0.0
-        # (t, left, right travel over the interval ending at t): a counter's speed window
-        self._span: deque[tuple[float, float, float]] = deque()
         self._dt_typical: float | None = None  # s, the readings' usual interval
 
     def reset(self) -> None:
         self._prev = None
         self.x = self.y = self.yaw = self.distance_m = self.travel_m = 0.0
-        self._span.clear()
         self._dt_typical = None
 
-    def _counter_speeds(self, t: float, dl: float, dr: float) -> tuple[float, float, float]:
-        """``(t_v, v_left, v_right)`` over the last half typical interval or more."""
-        span = self._span
-        span.append((t, dl, dr))
-        dt = t - span[-2][0]
+    def _counter_speeds(self, dt: float, dl: float, dr: float) -> tuple[float, float]:
+        """Each wheel's speed over its interval, taken as at least half the usual one."""
         typ = self._dt_typical
         # Each interval moves it by 1 % at most by a factor 2: bursts and gaps hardly.
-        self._dt_typical = (
-            dt if typ is None else typ + 0.01 * (min(max(dt, 0.5 * typ), 2 * typ) - typ)
-        )
-        window = 0.5 * self._dt_typical
-        while len(span) > 2 and t - span[1][0] >= window:
-            span.popleft()
-        dt = t - span[0][0]
-        sl = sr = 0.0
-        for k in range(1, len(span)):  # the first entry is the window's start
-            sl += span[k][1]
-            sr += span[k][2]
-        return t - 0.5 * dt, sl / dt, sr / dt
+        typ = dt if typ is None else typ + 0.01 * (min(max(dt, 0.5 * typ), 2 * typ) - typ)
+        self._dt_typical = typ
+        span = max(dt, 0.5 * typ)
+        return dl / span, dr / span
 
     def wheel_travel(self, prev: RawWheels, cur: RawWheels) -> tuple[float, float]:
         """Travel of the left and right wheel (m, +forward) between two readings."""
@@ -152,7 +136,6 @@ class WheelOdometer:
             raise ValueError(f"wheel reading at t={reading.t} is not after t={prev.t}")
         if prev is None:
             self._prev = reading
-            self._span.append((reading.t, 0.0, 0.0))
             return None
         dl, dr = self.wheel_travel(prev, reading)
         self._prev = reading
@@ -167,7 +150,8 @@ class WheelOdometer:
             vl = reading.left_rad_s * self._radii[0]
             vr = reading.right_rad_s * self._radii[1]
         else:
-            t_v, vl, vr = self._counter_speeds(reading.t, dl, dr)
+            t_v = reading.t - 0.5 * dt
+            vl, vr = self._counter_speeds(dt, dl, dr)
         return WheelOdometry(
             t=reading.t,
             seq=reading.seq,

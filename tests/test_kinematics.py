@@ -348,9 +348,9 @@ def test_rad_s_turn_and_wz() -> None:
 def test_counter_speeds_survive_a_burst_of_readings_stamped_on_arrival() -> None:
     """1 kHz counters at 0.5 m/s, stamped by the host on arrival: after a 4 ms stall
     the late readings come 10 us apart. Over one interval, a count in 10 us reads as
-    53 m/s (and was refused as out of range, its travel lost); over the speed window no
-    speed spikes, every reading passes the fusion's checks, and the travel is the
-    counters' exactly."""
+    53 m/s (and was refused as out of range, its travel lost); over at least half the
+    usual interval no speed spikes, every reading passes the fusion's checks, and the
+    travel is the counters' exactly."""
     from chairodom.common.validate import check_wheel_odometry
 
     odo = WheelOdometer(DiffDriveGeometry(R, B, ticks_per_rev=TPR))
@@ -365,8 +365,9 @@ def test_counter_speeds_survive_a_burst_of_readings_stamped_on_arrival() -> None
         if out is not None:
             outs.append(out)
     assert all(check_wheel_odometry(o) is None for o in outs)
-    # No spike: at most the two counts a regular 1 ms interval may hold (quantisation).
-    assert max(o.vx for o in outs) <= 2 * M_PER_TICK / 0.001 + 1e-9
+    # No spike: a count over half a regular interval at most (the burst pulls the usual
+    # interval down by 0.5 % a reading), not 53 m/s.
+    assert max(o.vx for o in outs) <= 1.05 * M_PER_TICK / 0.0005
     assert outs[-1].travel_m == pytest.approx(int(0.399 * v_true / M_PER_TICK) * M_PER_TICK)
 
 
