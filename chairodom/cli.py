@@ -238,18 +238,19 @@ def _encoder(args: argparse.Namespace) -> int:
 
 
 def _fusion(args: argparse.Namespace) -> int:
+    from chairodom.services.fusion.loop import LoopOptions
     from chairodom.services.fusion.service import FusionServiceOptions, run
 
     wait = None if args.max_wait == "none" else float(args.max_wait) / 1000.0
+    loop = LoopOptions(
+        imus=tuple(i.strip() for i in args.imu.split(",") if i.strip()),
+        max_wait_s=wait,
+        exit_when_done=args.exit_when_done,
+        source_timeout_s=args.source_timeout,
+    )
     return run(
         FusionServiceOptions(
-            bus=_bus(args),
-            imus=tuple(i.strip() for i in args.imu.split(",") if i.strip()),
-            calibrations=tuple(args.calibration or ()),
-            max_wait_s=wait,
-            exit_when_done=args.exit_when_done,
-            state=args.state,
-            source_timeout_s=args.source_timeout,
+            bus=_bus(args), loop=loop, calibrations=tuple(args.calibration or ()), state=args.state
         )
     )
 

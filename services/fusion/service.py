@@ -23,7 +23,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
@@ -44,39 +44,21 @@ log = logging.getLogger("chairodom.fusion")
 @dataclass(frozen=True)
 class FusionServiceOptions:
     bus: BusOptions
-    imus: tuple[str, ...] = ("0",)  # the first sets the output rate
+    loop: LoopOptions = field(default_factory=LoopOptions)  # IMUs, waits, timeouts
     calibrations: tuple[Path, ...] = ()
-    # How long the filter waits for the other streams (s): past the wheels' latency and
-    # period, it sees the offline replay's order (the poses go out at once regardless).
-    max_wait_s: float | None = 0.5
-    # A stream whose stamps skip more than this lost samples: fetched from its history.
-    fill_gap_s: float = 0.25
-    exit_when_done: bool = False
     # The last published estimate, written each second; a restarted fusion resumes from it
     # instead of jumping back to the origin.
     state: Path | None = None
-    # How long a source whose liveliness token vanished is waited for (s from its last data)
-    # before its stream is taken as cut short.
-    source_timeout_s: float = 30.0
-
-    def loop(self) -> LoopOptions:
-        return LoopOptions(
-            imus=self.imus,
-            max_wait_s=self.max_wait_s,
-            fill_gap_s=self.fill_gap_s,
-            exit_when_done=self.exit_when_done,
-            source_timeout_s=self.source_timeout_s,
-        )
 
 
 def run(o: FusionServiceOptions) -> int:
     stop = StopFlag()
-    keys = o.bus.keys
+    keys, imus = o.bus.keys, o.loop.imus
     with open_session(o.bus) as session:
         shell = _Shell(o, session)
         subs = [
-            *(session.declare_subscriber(keys.imu(i), shell.feed(f"imu:{i}")) for i in o.imus),
-            *(session.declare_subscriber(keys.calibration(i), shell.feed("cal")) for i in o.imus),
+            *(session.declare_subscriber(keys.imu(i), shell.feed(f"imu:{i}")) for i in imus),
+            *(session.declare_subscriber(keys.calibration(i), shell.feed("cal")) for i in imus),
             session.declare_subscriber(keys.odom_wheels(), shell.feed("wheels")),
             session.declare_subscriber(keys.pose("*"), shell.feed("pose")),
             session.declare_subscriber(keys.health("*"), shell.on_health),
@@ -86,7 +68,7 @@ def run(o: FusionServiceOptions) -> int:
             cals = [load_calibration(p) for p in o.calibrations]
             save = None if o.state is None else shell.save
             io = LoopIO(shell.publish, shell.ask, _fetcher(session, keys), shell.report, save)
-            loop = FusionLoop(o.loop(), io, cals, resume=_load_state(o.state))
+            loop = FusionLoop(o.loop, io, cals, resume=_load_state(o.state))
             gc.collect()
             gc.freeze()  # what start-up made (modules, numpy, zenoh) is never walked again
             try:
@@ -104,10 +86,10 @@ class _Shell:
 
     def __init__(self, o: FusionServiceOptions, session: zenoh.Session) -> None:
         self.o, self.session, self.keys = o, session, o.bus.keys
-        self.sources = o.loop().sources()
+        self.sources = o.loop.sources()
         self.inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         self.health = Health(session, self.keys, "fusion")
-        self.pub = publisher(session, self.keys.odom_fused(), lossless=o.max_wait_s is None)
+        self.pub = publisher(session, self.keys.odom_fused(), lossless=o.loop.max_wait_s is None)
         self.writer = _StateWriter(o.state)
 
     def feed(self, kind: str) -> Callable[[zenoh.Sample], None]:
