@@ -40,6 +40,7 @@ calibration, fetching a history, the health report, the checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import math
@@ -311,23 +312,22 @@ class FusionLoop:
 
     def _hold(self, kind: str, payload: Payload, now: float) -> None:
         """An input before the filter can take it: kept (live: ``HOLD_S`` of arrivals;
-        waiting for certainty, all of them, as the decision may wait for the end)."""
+        waiting for certainty, all of them, as the decision may wait for the end). A
+        first-IMU sample is kept decoded: its stamp decides the start."""
+        sample: ImuSample | None = None
+        if kind == self.primary:
+            with contextlib.suppress(DecodeError):  # refused and counted when taken
+                sample = _decoded(payload, ImuSample)
         q = self.pending
-        q.append((kind, payload, now))
+        q.append((kind, payload if sample is None else sample, now))
         while self.o.max_wait_s is not None and q[0][2] < now - HOLD_S:
             q.popleft()
             self.before_start += 1
-        if kind != self.primary:
-            return
-        try:
-            t = _decoded(payload, ImuSample).t
-        except DecodeError:
-            return  # refused and counted when taken
-        if not math.isfinite(t):
+        if sample is None or not math.isfinite(sample.t):
             return
         if self.first_primary_t is None:
-            self.first_primary_t = t
-        self.last_primary_t = max(self.last_primary_t, t)
+            self.first_primary_t = sample.t
+        self.last_primary_t = max(self.last_primary_t, sample.t)
         if self.stage is None:
             self._try_start(now)
         else:
@@ -340,33 +340,30 @@ class FusionLoop:
         if self.t_start is None:
             self.t_start = self._first_stamp(held)
         for k, p, t in held:
-            if self._at_or_after_start(k, p):
-                self.take(k, p, t)
+            m = self._from_start(k, p)
+            if m is not None:
+                self.take(k, m, t)
 
     def _first_stamp(self, held: deque[tuple[str, Payload, float]]) -> float:
         for k, p, _ in held:
-            if k == self.primary:
-                try:
-                    t = _decoded(p, ImuSample).t
-                except DecodeError:
-                    continue
-                if math.isfinite(t):
-                    return t
+            if k == self.primary and isinstance(p, ImuSample) and math.isfinite(p.t):
+                return p.t
         return -math.inf  # none sound: the stage refuses and counts them as they go in
 
-    def _at_or_after_start(self, kind: str, payload: Payload) -> bool:
-        """Whether a held input is stamped at or after the start."""
+    def _from_start(self, kind: str, payload: Payload) -> Payload | None:
+        """A held input, decoded, if it is stamped at or after the start (None, counted,
+        if before; as it came if it does not decode: refused and counted when taken)."""
         if kind not in self.merger.last_key:
-            return True
+            return payload
         try:
             msg = _decoded(payload, _KINDS.get(kind, ImuSample))
         except DecodeError:
-            return True  # refused and counted when taken
+            return payload
         key = msg.t - self.latency if kind == "wheels" else msg.t
         if key >= self.t_start or not math.isfinite(key):  # type: ignore[operator]
-            return True
+            return msg
         self.before_start += 1
-        return False
+        return None
 
     def _replay_history(self, since: float, now: float) -> None:
         """What the sources published while no fusion ran, from their histories: taken
