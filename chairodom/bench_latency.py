@@ -1,12 +1,16 @@
 """``chairodom bench latency``: the live pipeline's latency, loss and CPU, as processes.
 
 For each rate, ``chairodom up`` runs the simulated chair on a private loopback
-port with a stored calibration (so the fusion starts at once) and this process
-subscribes like any client. A fused pose's ``t`` is the host time at which the
-simulated driver emitted its IMU sample, so arrival minus ``t`` is the whole
-path source -> IMU service -> router -> fusion -> router -> here; the raw and
-calibrated IMU, timed alike, show where along it the time goes. Callbacks only
-stamp and keep payloads, to add little to what they measure. Printed, never asserted.
+port, calibrating itself as a chair without a stored calibration does (the rest
+at the start, then the mounting yaw while it drives), and this process
+subscribes like any client. Latency and loss cover the whole run from the first
+fused pose (the moment the calibration comes in included: a backlog released
+then would show as a burst); CPU a window after a warm-up. A fused pose's ``t``
+is the host time at which the simulated driver emitted its IMU sample, so
+arrival minus ``t`` is the whole path source -> IMU service -> router -> fusion
+-> router -> here; the raw and calibrated IMU, timed alike, show where along it
+the time goes. Callbacks only stamp and keep payloads, to add little to what
+they measure. Printed, never asserted.
 """
 
 from __future__ import annotations
@@ -51,21 +55,6 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _calibration(rate_hz: float, out: Path) -> None:
-    """The calibration the replay would make of this very run, stored for ``--calibration``."""
-    from chairodom.adapters.calibration_store import save_calibration
-    from chairodom.adapters.dataset import load_run
-    from chairodom.adapters.sim import simulate
-    from chairodom.services.encoder.stage import EncoderStage
-    from chairodom.services.replay import calibrate_run, geometry_of, wheel_odometry
-
-    with tempfile.TemporaryDirectory(prefix="chairodom-bench-sim-") as tmp:
-        sim = simulate(Path(tmp) / "run", "long", 1, imu_rate_hz=rate_hz, wheel_rate_hz=rate_hz)
-        run = load_run(sim.path)
-        cal = calibrate_run(run, wheel_odometry(run, EncoderStage(geometry_of(run))))
-    save_calibration(out, cal)
 
 
 def children(pid: int) -> dict[int, str]:
@@ -151,7 +140,8 @@ class _Capture:
     procs: dict[int, str] = field(default_factory=dict)  # pid -> service ("up" itself too)
     cpu: list[dict[int, int]] = field(default_factory=list)  # utime+stime ticks: start, end
     machine: list[tuple[int, int]] = field(default_factory=list)  # busy, total: start, end
-    window: tuple[float, float] = (0.0, 0.0)  # time.time()
+    window: tuple[float, float] = (0.0, 0.0)  # time.time(): the CPU's
+    first_t: float = 0.0  # the first fused pose's stamp: latency and loss from here
     wall_s: float = 0.0  # monotonic length of the window
     own_cpu_s: float = 0.0  # this process's CPU in the window
     stopped: str = ""
@@ -161,7 +151,7 @@ class _Capture:
 def _measure(cmd: list[str], endpoint: str, seconds: float, logfile: Path) -> _Capture:
     """Start ``up``, subscribe, wait for fused poses, measure one window, stop everything."""
     from chairodom.common.keys import Keys
-    from chairodom.common.messages import StageHealth, decode
+    from chairodom.common.messages import FusedOdometry, StageHealth, decode
     from chairodom.services.bus import BusOptions, open_session
 
     latest: list[dict[str, int]]
@@ -196,6 +186,7 @@ def _measure(cmd: list[str], endpoint: str, seconds: float, logfile: Path) -> _C
                 if up.poll() is not None or time.monotonic() > deadline:
                     raise ChairodomError(f"no fused poses (up exit {up.poll()}); see {logfile}")
                 time.sleep(0.1)
+            cap.first_t = decode(cap.logs["fused"][0][1], FusedOdometry).t
             time.sleep(WARMUP_S)
             snapshot()
             w0, m0, pt0 = time.time(), time.monotonic(), time.process_time()
@@ -219,7 +210,7 @@ def _report(rate_hz: float, cap: _Capture, logfile: Path) -> str:
     """The block of one rate: latency per hop, loss by time stamp, CPU, health, shutdown."""
     from chairodom.common.messages import FusedOdometry, ImuSample, RawImu
 
-    w0, w1 = cap.window
+    w0, w1 = cap.first_t, cap.window[1]
     raw = _in_window(cap.logs["raw"], RawImu, w0, w1)
     imu = _in_window(cap.logs["imu"], ImuSample, w0, w1)
     fused = _in_window(cap.logs["fused"], FusedOdometry, w0, w1 + GRACE_S)
@@ -241,8 +232,8 @@ def _report(rate_hz: float, cap: _Capture, logfile: Path) -> str:
     delta = {k: h1.get(k, 0) - h0.get(k, 0) for k in sorted(set(h0) | set(h1))}
     fusion = ", ".join(f"{k} {v}" for k, v in delta.items())
     lines = [
-        f"--- {rate_hz:g} Hz IMU + {rate_hz:g} Hz encoders, {cap.wall_s:.1f} s window, "
-        f"{cap.endpoint}",
+        f"--- {rate_hz:g} Hz IMU + {rate_hz:g} Hz encoders, self-calibrating, {cap.endpoint}",
+        f"  the whole run from the first fused pose ({w1 - w0:.1f} s):",
         f"  latency raw IMU    -> bench: {_stats_ms([r - m.t for r, m in raw])}",
         f"  latency calibrated -> bench: {_stats_ms([r - m.t for r, m in imu])}",
         f"  latency fused      -> bench: {_stats_ms([r - m.t for r, m in fused if m.t <= w1])}",
@@ -252,8 +243,8 @@ def _report(rate_hz: float, cap: _Capture, logfile: Path) -> str:
         f"  samples seen on any key {len(seen_t)}, missing at the bench: raw {len(seen_t - raw_t)},"
         f" calibrated {len(seen_t - imu_t)}, fused {len(seen_t - fused_t)};"
         f" on no key (seq gaps) {unseen}",
-        f"  CPU, % of one core: {', '.join(cpu)}; whole machine busy {busy:.0f} %"
-        f" of {100 * (os.cpu_count() or 1)} %",
+        f"  CPU, % of one core ({cap.wall_s:.1f} s window after {WARMUP_S:g} s): "
+        f"{', '.join(cpu)}; whole machine busy {busy:.0f} % of {100 * (os.cpu_count() or 1)} %",
         f"  fusion health, deltas over the window (+-1 s): {fusion or 'no reports'}",
         f"  shutdown: up {cap.stopped}; "
         + (f"LEFT RUNNING, killed: {', '.join(cap.left)}" if cap.left else "no child left running"),
@@ -265,15 +256,14 @@ def _report(rate_hz: float, cap: _Capture, logfile: Path) -> str:
 
 
 def _bench_rate(rate_hz: float, seconds: float) -> str:
-    """One rate: calibration, port, ``up``, window, report; the temp dir is kept on failure."""
+    """One rate: port, ``up``, window, report; the temp dir is kept on failure."""
     tmp = Path(tempfile.mkdtemp(prefix="chairodom-bench-"))
-    calfile, logfile = tmp / "calibration.json", tmp / "up.log"
-    _calibration(rate_hz, calfile)
+    logfile = tmp / "up.log"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     r = repr(rate_hz)
     cmd = [sys.executable, "-m", "chairodom", "up", "--source", "sim", "--sim-route", "long",
            "--sim-seed", "1", "--imu-rate", r, "--wheel-rate", r, "--laps", "0",
-           "--listen", endpoint, "--calibration", str(calfile)]  # fmt: skip
+           "--listen", endpoint]  # fmt: skip
     text = _report(rate_hz, _measure(cmd, endpoint, seconds, logfile), logfile)
     shutil.rmtree(tmp, ignore_errors=True)
     return text

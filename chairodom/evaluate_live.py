@@ -2,8 +2,8 @@
 
 ``chairodom up --record FILE --evaluate`` scores the fused and wheel odometry
 exactly as they were published (from the recording). The fused estimate
-starts when the IMU is levelled (at once with a stored calibration, at the
-end of its first rest of 3 s otherwise) and is aligned to the truth there.
+starts when the IMU is levelled (at once with a stored calibration, once its
+first rest has lasted 3 s otherwise) and is aligned to the truth there.
 The IMU-only column is computed here from the recorded raw samples with the
 last calibration the IMU service announced (its mounting yaw learnt while
 driving), from where the fused odometry starts (at rest), as the offline
@@ -89,5 +89,5 @@ def evaluate_live(o: UpOptions, start_at: float | None) -> str:
             raise DatasetError(f"{spec.path}: no ground_truth.csv to evaluate against")
         truth, name = run.truth.data, f"live {run.meta.name}"
     started = est["fused"][0, 0] - truth[0, 0]
-    note = f"\nfused odometry from t+{started:.1f} s (the end of the IMU's first rest)"
+    note = f"\nfused odometry from t+{started:.1f} s (once the IMU's first rest had lasted 3 s)"
     return format_table(evaluate_estimates(name, truth, est)) + (note if started > 1.0 else "")

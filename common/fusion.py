@@ -187,8 +187,8 @@ class FusionEngine:
         gap = False
         if self.t is None:
             self._start(t)
-            # Calibrated at a rest just before (the end of the first rest): up is exactly the
-            # rest's, base z, whereas this sample may already be the push that ended it.
+            # Calibrated at a rest just before (the first rest, which may go on): up is exactly
+            # the rest's, base z, whereas this sample may already be a push.
             self.tilt.start((0.0, 0.0, self.g) if self._cal_rest is not None else f)
             # Resumed: if the IMU samples since the checkpoint are lost (no history to
             # replay), the first wheel reading bridges the time; if not, the gyro has it.
@@ -304,6 +304,9 @@ class FusionEngine:
         (its rest just before: a self-calibration delivers its first sample a little after)."""
         if self._cal_rest is not None and t <= self._cal_rest[1] + self.cfg.fresh_rest_s:
             self.ekf.P[State.BG, State.BG] = self._bias_sigma_fresh**2
+            # A self-calibration takes its rest while the chair still rests: what is left
+            # of it refines the bias at once (the first motion ends it as any rest).
+            self.rest.prime(self._cal_rest[0])
         else:
             self._cal_rest = None
 

@@ -71,10 +71,8 @@ class GuidedImuCalibration:
 
     def __init__(self, settings: GuidedSettings | None = None, imu_id: str = "0") -> None:
         self.s = settings or GuidedSettings()
-        self.learn = ImuSelfCalibration(
-            self.s.gravity_m_s2, imu_id, SelfCalibrationConfig(min_rest_s=self.s.rest_s),
-            wheels=False,
-        )  # fmt: skip
+        cfg = SelfCalibrationConfig(min_rest_s=self.s.rest_s, max_rest_s=60.0)
+        self.learn = ImuSelfCalibration(self.s.gravity_m_s2, imu_id, cfg, wheels=False)
         self.phase = Phase.REST
         self.result: ImuCalibration | None = None
         self.reason = ""
@@ -99,7 +97,8 @@ class GuidedImuCalibration:
         still = self.learn.still_s > 0.0
         was, self._was_still = self._was_still, still
         if self.learn.levelled or self.learn.still_s >= self.s.rest_s:
-            # The rest is taken whole when it ends: when the push begins.
+            # The rest is taken whole when it ends, when the push begins: a stored
+            # calibration has no fusion after it to refine its biases over the remainder.
             return self._ask_push(
                 raw, f"rest of {self.learn.still_s:.1f} s recorded: now push the chair "
                 "straight forward"

@@ -94,7 +94,11 @@ class SelfCalibrationConfig:
     block_s: float = 0.1
     window_s: float = 0.5  # the quiet test's window, centred on a block
     min_rest_s: float = 3.0
-    max_rest_s: float = 30.0  # the first rest is taken when it ends, or after this long
+    # The first rest is taken once it has lasted this long (or when it ends, if sooner): the
+    # stream is fused from then on, while the chair still rests (the fusion refines the
+    # biases over the remainder). Longer buys a better mean, but the samples since the
+    # rest's end come out at once when it ends (it is known a moment later): a burst.
+    max_rest_s: float = 3.0
     k_noise: float = 4.0
     gyro_floor_rad_s: tuple[float, float] = (0.002, 0.03)  # clip range of the gyro threshold
     acc_floor_m_s2: tuple[float, float] = (0.01, 0.3)  # clip range of the accel threshold
@@ -420,8 +424,8 @@ class ImuSelfCalibration:
         return rate < max(self.cfg.rest_rate_rad_s, 4.0 * math.sqrt(3.0 * self._s_g2 / w.n))
 
     def _rest_step(self, j: _Block, window: list[_Block]) -> None:
-        """The first rest is taken whole, when it ends (or once it has lasted ``max_rest_s``:
-        a chair parked for long is fused while parked)."""
+        """The first rest is taken once it has lasted ``max_rest_s`` (by default as soon as
+        it is one: the chair is fused while it still rests), or when it ends."""
         if not self._still(j, window):
             if self.rest is None and self._span() >= self.cfg.min_rest_s:
                 self._calibrate_rest(self._seg, j)
@@ -434,7 +438,7 @@ class ImuSelfCalibration:
                 f"waiting for a rest: keep the chair still ({span:.1f} s of "
                 f"{self.cfg.min_rest_s:g} s){self._refused}"
             )
-            if span >= self.cfg.max_rest_s:
+            if span >= max(self.cfg.max_rest_s, self.cfg.min_rest_s):
                 self._calibrate_rest(self._seg, None)
         elif span >= self.cfg.rerest_s:
             n, total, _ = self._seg_sum
@@ -587,6 +591,13 @@ class ImuSelfCalibration:
         """How long the chair has been still, as far as decided (s; 0 when moving)."""
         seg = self._seg
         return seg[-1].t0 + self.cfg.block_s - seg[0].t0 if seg else 0.0
+
+    def moved_since(self, t: float) -> bool | None:
+        """Whether a wheel has turned after ``t`` (s), as far as the wheels have said
+        (None without wheels: the IMU's undecided samples cannot tell yet)."""
+        if not self.wheels:
+            return None
+        return any(tr > t for tr, _ in self._moved)
 
     @property
     def levelled(self) -> bool:

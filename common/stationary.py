@@ -110,6 +110,15 @@ class StationaryDetector:
         self._quiet_since: float | None = None
         self._still_since: float | None = None
         self._t_wheel: float | None = None
+        self._mean_known = False  # the yaw rate's mean is known (primed): not one sample's
+
+    def prime(self, since: float) -> None:
+        """The chair has been still since ``since`` (s): a calibration's rest that goes
+        on as the fusion starts. Stationary at once while the samples stay quiet and the
+        wheels still, instead of after ``hold_s`` more (which would leave a rest only a
+        little longer than the calibration's with nothing to teach the filter)."""
+        self._quiet_since = self._still_since = since
+        self._wz_mean, self._mean_known = 0.0, True  # the rest's, its bias removed
 
     def on_wheels(self, t: float, moved: bool) -> None:
         """Feed whether any wheel travelled over the last interval."""
@@ -141,7 +150,9 @@ class StationaryDetector:
         w2 = wx * wx + wy * wy + wz * wz
         da = math.sqrt(ax * ax + ay * ay + az * az) - self.g
         if self._t_imu is None or not math.isfinite(self._gyro_e2):
-            self._gyro_e2, self._acc_e2, self._wz_mean = w2, da * da, wz
+            self._gyro_e2, self._acc_e2 = w2, da * da
+            if not self._mean_known:
+                self._wz_mean = wz
             a = 1.0
         else:
             a = min(1.0, (t - self._t_imu) / self.tau_s)

@@ -156,7 +156,7 @@ def imu_outputs(
 ) -> tuple[list[list[ImuSample]], list[ImuCalibration | None], ImuStage]:
     """One IMU's stage over the run as :func:`replay_run` runs it: per row of its table
     the calibrated samples it gives out then (none while it waits for the end of its
-    first rest, or for a rejected row; those since the rest ended, at its end) and the
+    first rest, or for a rejected row; at the rest, those the wheels say moved) and the
     calibration in use then (with the wheels' latency), and the stage at the end: what
     the live IMU service of a replayed run publishes, exactly as offline."""
     wheels = wheel_odometry(run, EncoderStage(geometry_of(run)))

@@ -2,11 +2,15 @@
 
 The calibration is either complete and fixed (a stored file), or learnt from
 the stream itself (:class:`~chairodom.common.self_calibration.ImuSelfCalibration`,
-which also reads the wheels): then nothing comes out before the end of the
-first rest, when the samples since it ended come out at once (the rest is
-known to have ended a few blocks after it did), and the samples say whether
-their forward axis is known yet and which mounting yaw turned them (see
-:class:`~chairodom.common.messages.ImuSample`).
+which also reads the wheels): then nothing comes out before the first rest is
+in (by default once it has lasted 3 s, the chair still resting), and the samples
+say whether their forward axis is known yet and which mounting yaw turned them
+(see :class:`~chairodom.common.messages.ImuSample`). The samples between the
+rest's last decided block and the one that completed it (the decision needs the
+window after a block: ~0.5 s) are let go when the wheels say the chair has not
+moved since (they would come out at once, a burst of old samples, and tell the
+fusion only that the chair rests); if it has moved, or there are no wheels, they
+come out with it, so that no motion is lost.
 """
 
 from __future__ import annotations
@@ -93,8 +97,9 @@ class ImuStage:
         if first and self._waiting:
             q = self.applier.cal.quality
             since = q.rest_end_t if q is not None else raw.t
-            batch = [r for r in self._waiting if r.t >= since] + batch
-            self.counts.c["calibrating"] -= len(batch) - 1
+            if learn is None or learn.moved_since(since) is not False:
+                batch = [r for r in self._waiting if r.t >= since] + batch
+                self.counts.c["calibrating"] -= len(batch) - 1
             self._waiting.clear()
         for _ in batch:
             self.counts.published()

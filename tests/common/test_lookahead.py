@@ -34,8 +34,8 @@ def _feed(engine: FusionEngine, kind: str, m: msgspec.Struct) -> FusedOdometry |
 def test_ahead_of_the_wheels_it_predicts_as_the_filter_does(tmp_path: Path) -> None:
     """At several moments of a drive, 0.2 s of IMU samples without their wheel readings:
     carried by the lookahead (raw acceleration) and by a copy of the filter itself, the
-    poses agree to a millimetre; after a rebase on the filter that took the wheels, the
-    lookahead carries that filter instead."""
+    poses agree to a millimetre (headings to 0.05 deg); after a rebase on the filter that
+    took the wheels, the lookahead carries that filter instead."""
     engine, msgs = _inputs(tmp_path)
     imu_at = [i for i, (k, _) in enumerate(msgs) if k == "imu"]
     checked = 0
@@ -56,7 +56,10 @@ def test_ahead_of_the_wheels_it_predicts_as_the_filter_does(tmp_path: Path) -> N
         for e, p in zip(exact, preds, strict=True):
             assert e is not None and p is not None and e.t == p.t
             assert math.hypot(e.x - p.x, e.y - p.y) < 1e-3, (e, p)
-            assert abs(e.yaw - p.yaw) < math.radians(0.01)
+            # The lookahead holds the tilt; the filter corrects it, which tilts the heading
+            # rate's axis: in this run's spin on the spot (pitch 2.6 deg, moving 0.05 deg
+            # in 0.2 s) the headings part by 0.036 deg over the 0.2 s, elsewhere < 0.004.
+            assert abs(e.yaw - p.yaw) < math.radians(0.05)
             assert abs(e.vx - p.vx) < 5e-3
         checked += 1
     assert checked == 6

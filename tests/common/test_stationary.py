@@ -74,3 +74,18 @@ def test_batch_rest_segments() -> None:
     (a0, a1), (b0, b1) = segs
     assert t[a0] < 0.5 and 5.5 < t[a1 - 1] <= 6.3
     assert 11.7 <= t[b0] < 12.5 and t[b1 - 1] > 19.5
+
+
+def test_a_primed_detector_is_at_rest_at_once_and_still_sees_motion() -> None:
+    """A calibration's rest that goes on: no second hold time before the zero-velocity
+    updates, but the first motion ends it as any rest."""
+    det = _detector()
+    det.prime(-3.0)
+    flags = _run(det, 1.0)
+    assert all(flags[1:])  # from the first wheel reading on
+    moving = _detector()
+    moving.prime(-3.0)
+    assert not any(_run(moving, 1.0, wheels="moving"))
+    shaken = _detector()
+    shaken.prime(-3.0)
+    assert sum(_run(shaken, 1.0, vib=0.3)) <= 3  # the IMU's means see it within samples
