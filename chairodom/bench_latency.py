@@ -1,13 +1,16 @@
 """``chairodom bench latency``: the live pipeline's latency, loss and CPU, as processes.
 
-For each rate, ``chairodom up`` runs the simulated chair on a private loopback
+For each setup (a rate for the IMU and the encoders, each sample on its own;
+the chair's own 1 kHz hardware, the IMU read through its FIFO in bursts and the
+encoder board at 200 Hz), ``chairodom up`` runs the simulated chair on a private loopback
 port, calibrating itself as a chair without a stored calibration does (the rest
 at the start, then the mounting yaw while it drives), and this process
 subscribes like any client. Latency and loss cover the whole run from the first
 fused pose (the moment the calibration comes in included: a backlog released
 then would show as a burst); CPU a window after a warm-up. A fused pose's ``t``
-is the host time at which the simulated driver emitted its IMU sample, so
-arrival minus ``t`` is the whole path source -> IMU service -> router -> fusion
+is the host time at which the simulated driver emitted its IMU sample (through
+the FIFO: the sample's own instant, as the driver stamps it, so its wait in the
+FIFO counts too), so arrival minus ``t`` is the whole path source -> IMU service -> router -> fusion
 -> router -> here; the raw and calibrated IMU, timed alike, show where along it
 the time goes. Callbacks only stamp and keep payloads, to add little to what
 they measure. Printed, never asserted.
@@ -206,7 +209,25 @@ def _measure(cmd: list[str], endpoint: str, seconds: float, logfile: Path) -> _C
     return cap
 
 
-def _report(rate_hz: float, cap: _Capture, logfile: Path) -> str:
+@dataclass(frozen=True)
+class Setup:
+    """One measured configuration of the simulated chair's sensors."""
+
+    imu_hz: float
+    wheel_hz: float
+    fifo: bool = False  # the IMU's samples in FIFO bursts (the I2C driver's --fifo)
+
+    def __str__(self) -> str:
+        imu = f"{self.imu_hz:g} Hz IMU" + (" read through its FIFO (bursts)" if self.fifo else "")
+        return f"{imu} + {self.wheel_hz:g} Hz encoders"
+
+
+# The chair's own hardware at 1 kHz: an MPU-9250 read through its FIFO (a quarter of it,
+# 10 samples, every 10.5 ms) and the encoder board (firmware/encoder_board: 200 Hz).
+CHAIR_1KHZ = Setup(1000.0, 200.0, fifo=True)
+
+
+def _report(setup: Setup, cap: _Capture, logfile: Path) -> str:
     """The block of one rate: latency per hop, loss by time stamp, CPU, health, shutdown."""
     from chairodom.common.messages import FusedOdometry, ImuSample, RawImu
 
@@ -232,7 +253,7 @@ def _report(rate_hz: float, cap: _Capture, logfile: Path) -> str:
     delta = {k: h1.get(k, 0) - h0.get(k, 0) for k in sorted(set(h0) | set(h1))}
     fusion = ", ".join(f"{k} {v}" for k, v in delta.items())
     lines = [
-        f"--- {rate_hz:g} Hz IMU + {rate_hz:g} Hz encoders, self-calibrating, {cap.endpoint}",
+        f"--- {setup}, self-calibrating, {cap.endpoint}",
         f"  the whole run from the first fused pose ({w1 - w0:.1f} s):",
         f"  latency raw IMU    -> bench: {_stats_ms([r - m.t for r, m in raw])}",
         f"  latency calibrated -> bench: {_stats_ms([r - m.t for r, m in imu])}",
@@ -255,22 +276,26 @@ def _report(rate_hz: float, cap: _Capture, logfile: Path) -> str:
     return "\n".join(lines)
 
 
-def _bench_rate(rate_hz: float, seconds: float) -> str:
-    """One rate: port, ``up``, window, report; the temp dir is kept on failure."""
+def _bench_setup(setup: Setup, seconds: float) -> str:
+    """One setup: port, ``up``, window, report; the temp dir is kept on failure."""
     tmp = Path(tempfile.mkdtemp(prefix="chairodom-bench-"))
     logfile = tmp / "up.log"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    r = repr(rate_hz)
     cmd = [sys.executable, "-m", "chairodom", "up", "--source", "sim", "--sim-route", "long",
-           "--sim-seed", "1", "--imu-rate", r, "--wheel-rate", r, "--laps", "0",
-           "--listen", endpoint]  # fmt: skip
-    text = _report(rate_hz, _measure(cmd, endpoint, seconds, logfile), logfile)
+           "--sim-seed", "1", "--imu-rate", repr(setup.imu_hz),
+           "--wheel-rate", repr(setup.wheel_hz), "--laps", "0", "--listen", endpoint,
+           *(["--fifo"] if setup.fifo else [])]  # fmt: skip
+    text = _report(setup, _measure(cmd, endpoint, seconds, logfile), logfile)
     shutil.rmtree(tmp, ignore_errors=True)
     return text
 
 
-def bench_latency(rates_hz: tuple[float, ...] = (100.0, 1000.0), seconds: float = 20.0) -> str:
-    """The report for each rate in turn, under a header naming the machine and versions."""
+def bench_latency(
+    rates_hz: tuple[float, ...] = (100.0, 1000.0), seconds: float = 20.0, hardware: bool = True
+) -> str:
+    """The report for each rate in turn (the IMU and the encoders both at it, each sample
+    on its own: harder than any chair), then, with ``hardware``, for the chair's own 1 kHz
+    setup (:data:`CHAIR_1KHZ`), under a header naming the machine and versions."""
     model = next(
         (ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
          if ln.startswith("model name")), platform.machine(),
@@ -278,11 +303,12 @@ def bench_latency(rates_hz: tuple[float, ...] = (100.0, 1000.0), seconds: float 
     head = (
         f"chairodom bench latency: {os.cpu_count()} CPUs ({model}), "
         f"Python {platform.python_version()}, "
-        f"eclipse-zenoh {importlib.metadata.version('eclipse-zenoh')}, {seconds:g} s per rate"
+        f"eclipse-zenoh {importlib.metadata.version('eclipse-zenoh')}, {seconds:g} s per setup"
     )
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)  # as every bus process: callbacks must not wait 5 ms for the GIL
     try:
-        return "\n".join([head, _timer_jitter(), *(_bench_rate(r, seconds) for r in rates_hz)])
+        setups = [Setup(r, r) for r in rates_hz] + ([CHAIR_1KHZ] if hardware else [])
+        return "\n".join([head, _timer_jitter(), *(_bench_setup(x, seconds) for x in setups)])
     finally:
         sys.setswitchinterval(switch)

@@ -11,6 +11,8 @@ alone moves at once instead of waiting for the next lap (up to a minute). The
 lap length is the same for every sensor (the route's duration plus a fixed
 ``SIM_LAP_PAD_S``), whatever its rate: otherwise the wall-clock lap numbers
 (about 3e7 laps since 1970) would put each sensor at another place on the route.
+With ``sim_fifo`` the IMU's samples come as the I2C driver reading the FIFO
+gives them: in bursts, each stamped with its own instant.
 
 ``--source replay:DIR``: a recorded run at ``speed`` times real time, keeping
 the run's own timestamps; ``speed = 0`` emits as fast as the bus accepts.
@@ -21,7 +23,7 @@ from __future__ import annotations
 import bisect
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -64,6 +66,9 @@ class SourceOptions:
     sim_seed: int = 1
     sim_rate_hz: float | None = None  # None: the sensor's usual rate
     sim_laps: int | None = None  # None: forever
+    # The simulated IMU delivered as the I2C driver reads a FIFO: in bursts, each sample
+    # with its own stamp (at 1 kHz every 10.5 ms), not each on its own.
+    sim_fifo: bool = False
     device: ImuConfig | SerialConfig | GpioConfig | None = None  # a hardware source's driver
 
     @property
@@ -79,9 +84,9 @@ class SourceOptions:
         """For a recorded run: one clock, the run's, for the IMU and the wheel process."""
         return {"speed": self.speed, "start_at": self.start_at, "laps": 1, "t0": min(first_times)}
 
-    def sim_schedule(self, duration_s: float, clock_offset_s: float) -> dict:
+    def sim_schedule(self, duration_s: float, clock_offset_s: float, poll_s: float = 0.0) -> dict:
         """For the simulated chair: real time, laps of the route end to end, one lap length
-        for every sensor (see the module's docstring)."""
+        for every sensor (see the module's docstring); ``poll_s``: in bursts (see :func:`play`)."""
         lap_s = duration_s + SIM_LAP_PAD_S
         return {
             "speed": 1.0,
@@ -89,6 +94,7 @@ class SourceOptions:
             "laps": self.sim_laps,
             "lap_s": lap_s,
             "t0": clock_offset_s,
+            "poll_s": poll_s,
         }
 
 
@@ -117,13 +123,16 @@ def play(
     laps: int | None = 1,
     t0: float | None = None,
     clock: Callable[[], float] = time.time,
+    poll_s: float = 0.0,
 ) -> Iterator[tuple[int, Row, float]]:
     """Yield ``(index, row, emitted_at)`` on schedule; ``stopped(timeout)`` waits and says stop.
 
     ``speed`` > 0 paces by the rows' first column; 0 does not pace. ``laps=None``
     repeats forever (``lap_s`` apart), for the simulated chair. ``t0``: the row time
     that maps to ``start_at`` (default the first row's), shared by processes that play
-    different files of one run.
+    different files of one run. ``poll_s`` > 0 (paced): the rows come in bursts, every
+    ``poll_s`` of the clock, those due by then, each with its own due time as
+    ``emitted_at``: what a driver reading a sensor's FIFO gives.
     """
     if not rows:
         return
@@ -145,13 +154,58 @@ def play(
         if first and speed > 0:  # joined mid-lap: what is past is past
             begin = bisect.bisect_left(times, t0 + (clock() - base) * speed)
         first = False
-        for i in range(begin, len(rows)):
-            row = rows[i]
-            if speed > 0:
-                delay = base + (row[0] - t0) / speed - clock()
-                if delay > 0 and stopped(delay):
+        if poll_s > 0 and speed > 0:
+            for when, burst in _bursts(rows, begin, base, t0, speed, poll_s):
+                if when > clock() and stopped(when - clock()):
                     return
-            elif stopped(0.0):
-                return
-            yield i, row, clock()
+                yield from ((k, row, due) for due, k, row in burst)
+        elif not (yield from _one_by_one(rows, begin, base, t0, speed, stopped, clock)):
+            return
         lap += 1
+
+
+def _one_by_one(
+    rows: Sequence[Row],
+    begin: int,
+    base: float,
+    t0: float,
+    speed: float,
+    stopped: Callable[[float], bool],
+    clock: Callable[[], float],
+) -> Generator[tuple[int, Row, float], None, bool]:
+    """The rows from ``begin``, each at its time (``speed`` 0: at once), stamped with the
+    clock as they go out; False if stopped."""
+    for i in range(begin, len(rows)):
+        row = rows[i]
+        if speed > 0:
+            delay = base + (row[0] - t0) / speed - clock()
+            if delay > 0 and stopped(delay):
+                return False
+        elif stopped(0.0):
+            return False
+        yield i, row, clock()
+    return True
+
+
+def _bursts(
+    rows: Sequence[Row], begin: int, base: float, t0: float, speed: float, poll_s: float
+) -> Iterator[tuple[float, list[tuple[float, int, Row]]]]:
+    """The rows from ``begin`` as a FIFO read every ``poll_s`` gives them: each read's
+    time and ``(due, index, row)`` of the rows due by then, in order and each once (the
+    simulated serial link's swaps and repeats are no FIFO's)."""
+    burst: list[tuple[float, int, Row]] = []
+    when, last = -math.inf, -math.inf
+    for i in range(begin, len(rows)):
+        due = base + (rows[i][0] - t0) / speed
+        read = math.ceil(due / poll_s) * poll_s
+        if read != when and burst:
+            burst.sort()
+            last = burst[-1][0]
+            yield when, burst
+            burst = []
+        when = read
+        if due > last and all(due != d for d, _, _ in burst):
+            burst.append((due, i, rows[i]))
+    if burst:
+        burst.sort()
+        yield when, burst

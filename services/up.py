@@ -61,6 +61,7 @@ class UpOptions:
     sim_seed: int = 1
     imu_rate_hz: float = 100.0
     wheel_rate_hz: float = 50.0
+    imu_fifo: bool = False  # the simulated IMUs deliver in FIFO bursts (``imu --fifo``)
     startup_s: float = 0.5  # from the start signal to the first sample
     verbose: bool = False
     secure: Path | None = None  # a `chairodom secure init` directory: TLS, users, ACL
@@ -369,6 +370,7 @@ def run_up(o: UpOptions) -> UpResult:
                     i,
                     "--sim-rate",
                     repr(o.imu_rate_hz),
+                    *(["--fifo"] if o.imu_fifo else []),
                     *x.get("imu", []),
                 ],
             )

@@ -44,6 +44,7 @@ __all__ = [
     "Part",
     "Reading",
     "detect",
+    "fifo_poll_s",
     "open_i2c_imu",
     "pick_dlpf",
 ]
@@ -86,6 +87,12 @@ class ImuConfig:
             raise ConfigError(f"rate_hz {self.rate_hz!r}: a positive rate")
         if self.gravity_m_s2 <= 0 or self.retries < 0 or self.max_reinits < 1:
             raise ConfigError("need gravity_m_s2 > 0, retries >= 0 and max_reinits >= 1")
+
+
+def fifo_poll_s(rate_hz: float, frames: int) -> float:
+    """How often the FIFO is read (s): when a quarter of its ``frames`` has filled, at
+    most every 20 ms (10.5 ms for an MPU-9250's 42 frames at 1 kHz)."""
+    return min(0.02, 0.25 * frames / rate_hz)
 
 
 def divider_rate(name: str, base_hz: float, max_div: int, rate: float, base: str) -> int:
@@ -517,8 +524,7 @@ class ImuSource:
                 due = clock()
 
     def _fifo(self) -> Iterator[RawImu]:
-        frames = self.dev.fifo_bytes // self.dev.frame_bytes
-        poll_s = min(0.02, 0.25 * frames / self.dev.cfg.rate_hz)
+        poll_s = fifo_poll_s(self.dev.cfg.rate_hz, self.dev.fifo_bytes // self.dev.frame_bytes)
         while not self.stopped(poll_s):
             for r in self.dev.read_fifo():
                 yield self._raw(r)

@@ -70,7 +70,11 @@ def register(add: Add) -> None:
         "--gyro-fs", type=float, default=500, metavar="DPS", help="250..2000 (42688: 15.625..)"
     )
     hw.add_argument("--accel-fs", type=float, default=4, metavar="G", help="2, 4, 8 or 16")
-    hw.add_argument("--fifo", action="store_true", help="read through the FIFO (for 1 kHz)")
+    hw.add_argument(
+        "--fifo",
+        action="store_true",
+        help="read through the FIFO (for 1 kHz); sim: the samples in the bursts it gives",
+    )
 
     sp = add("encoder", _encoder, "Encoder service: source -> sensors/wheels, -> odom/wheels.")
     bus_args(sp)
@@ -138,6 +142,11 @@ def register(add: Add) -> None:
     sp.add_argument("--sim-seed", type=int, default=1)
     sp.add_argument("--imu-rate", type=float, default=100.0, metavar="HZ", help="simulated IMU")
     sp.add_argument("--wheel-rate", type=float, default=50.0, metavar="HZ", help="simulated wheels")
+    sp.add_argument(
+        "--fifo",
+        action="store_true",
+        help="the simulated IMU's samples in FIFO bursts, as the I2C driver with --fifo reads",
+    )
     sp.add_argument(
         "--evaluate",
         action="store_true",
@@ -237,6 +246,7 @@ def _up(args: argparse.Namespace) -> int:
         sim_seed=args.sim_seed,
         imu_rate_hz=args.imu_rate,
         wheel_rate_hz=args.wheel_rate,
+        imu_fifo=args.fifo,
         verbose=args.verbose,
         secure=args.secure,
         state=args.state,

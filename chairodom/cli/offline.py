@@ -111,7 +111,13 @@ def register(add: Add) -> None:
         metavar="HZ",
         help="latency: sensor rates to measure",
     )
-    sp.add_argument("--seconds", type=float, default=20.0, help="latency: per rate")
+    sp.add_argument("--seconds", type=float, default=20.0, help="latency: per setup")
+    sp.add_argument(
+        "--no-hardware",
+        dest="hardware",
+        action="store_false",
+        help="latency: leave out the chair's own 1 kHz setup (IMU FIFO, 200 Hz encoder board)",
+    )
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -222,7 +228,9 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "latency":
         from chairodom.bench_latency import bench_latency
 
-        print(bench_latency(rates_hz=tuple(args.rates), seconds=args.seconds))
+        print(
+            bench_latency(rates_hz=tuple(args.rates), seconds=args.seconds, hardware=args.hardware)
+        )
         return 0
     from chairodom.bench_replay import bench_replay
 

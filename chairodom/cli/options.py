@@ -164,5 +164,6 @@ def source_options(args: argparse.Namespace) -> SourceOptions:
         sim_seed=args.sim_seed,
         sim_rate_hz=args.sim_rate,
         sim_laps=args.laps,
+        sim_fifo=getattr(args, "fifo", False),  # the IMU's (the encoder has no FIFO)
         device=device,
     )

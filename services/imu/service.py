@@ -102,7 +102,12 @@ def _rows(
     rate = src.sim_rate_hz or 100.0
     sim = simulate_run(src.sim_route, src.sim_seed, imu_rate_hz=rate)
     offset = sim.meta["simulation"]["truth"]["clock_offset_s"]
-    schedule = src.sim_schedule(sim.duration_s, offset)
+    poll = 0.0
+    if src.sim_fifo:  # as an MPU-9250's 512-byte FIFO of 12-byte frames is read
+        from chairodom.adapters.hw.imu_i2c import fifo_poll_s
+
+        poll = fifo_poll_s(rate, 512 // 12)
+    schedule = src.sim_schedule(sim.duration_s, offset, poll)
     if cal is None and src.start_at is None and not src.wait_start and src.sim_laps is None:
         cal = _calibration_of_a_lap(sim)
     return sim.imu.tolist(), None, schedule, cal

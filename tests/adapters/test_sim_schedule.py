@@ -68,3 +68,28 @@ def test_the_sim_imu_started_alone_is_calibrated_from_the_start() -> None:
     )
     *_, cal = _rows(under_up, None)
     assert cal is None
+
+
+def test_through_the_fifo_the_samples_come_in_bursts_each_once_with_its_own_instant() -> None:
+    """``--fifo``: what the I2C driver reading a quarter of an MPU-9250's FIFO gives at
+    1 kHz, 10 or 11 samples every 10.5 ms, in order and each once, although the simulated
+    link below swapped and repeated rows."""
+    from chairodom.adapters.hw.imu_i2c import fifo_poll_s
+
+    poll = fifo_poll_s(1000.0, 512 // 12)
+    rows = [[k * 0.001, float(k)] for k in range(1000)]
+    rows[100], rows[101] = rows[101], rows[100]  # swapped by the link
+    rows.insert(500, rows[500])  # and repeated
+    clock = FakeClock(2000.0)
+    got = [(i, row[0], at, clock.now) for i, row, at in
+           play(rows, speed=1.0, start_at=2000.0, stopped=clock.wait, clock=clock,
+                poll_s=poll)]  # fmt: skip
+    assert poll == pytest.approx(0.0105)
+    stamps = [at for _, _, at, _ in got]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps) == 1000
+    for _, t_row, at, _ in got:  # each stamped at its own instant, as the driver does
+        assert at == pytest.approx(2000.0 + t_row, abs=1e-9)
+    reads = sorted({now for *_, now in got})
+    assert len(reads) == pytest.approx(1000 * 0.001 / poll, abs=1)
+    assert all(now >= at for _, _, at, now in got)  # read after it was taken
+    assert max(now - at for _, _, at, now in got) <= poll + 1e-9
