@@ -87,12 +87,11 @@ class TimeMerger(Generic[T]):
     def __len__(self) -> int:
         return sum(len(q) for q in self._q.values())
 
-    def pop(self, now: float, limit: int | None = None) -> list[tuple[str, T]]:
-        """Everything that may be released now (at most ``limit``), in order, as
-        ``(stream, item)``."""
+    def pop(self, now: float) -> list[tuple[str, T]]:
+        """Everything that may be released now, in order, as ``(stream, item)``."""
         out: list[tuple[str, T]] = []
         queues, last, done, required = self._q, self.last_key, self._done, self._required
-        while limit is None or len(out) < limit:
+        while True:
             # The smallest head key; at equal keys the stream named first (the queues are
             # in that order). Loops, not lists and generators: this runs per message.
             s: str | None = None

@@ -100,9 +100,6 @@ class LoopOptions:
     keep_s: float = 10.0
     # How long (s of the first IMU's stamps) the start waits for the other IMUs.
     wait_others_s: float = 5.0
-    # Live: at most this many inputs into the filter per step, so that samples arriving
-    # meanwhile (a FIFO's burst) go out ahead at once, not after a burst's filter work.
-    release_at_once: int = 4
 
     def sources(self) -> dict[str, str]:
         """Health service name -> merged stream."""
@@ -188,7 +185,6 @@ class FusionLoop:
         self.shown_q: deque[float] = deque()
         self.rebase_due = False  # the filter took a correction the lookahead lacks
         self.last_out: FusedOdometry | None = None  # the filter's latest output
-        self.more_due = False  # the last step left inputs due for the next (live)
         for c in cals:
             self._calibration(c, 0.0)
 
@@ -214,15 +210,13 @@ class FusionLoop:
         if self.gaps:
             self._retry_gaps(now)
         if self.stage is not None:
-            self.more_due = self._release(now)
+            self._release(now)
             self._settle(now, idle)
             self._carry()
         return self._report(now, idle)
 
     def timeout(self, now: float) -> float:
         """How long the shell may wait for the next input before :meth:`step` is due."""
-        if self.more_due:
-            return 0.0
         deadline = self.merger.next_deadline()
         return 0.2 if deadline is None else max(0.0, deadline - now)
 
@@ -544,14 +538,9 @@ class FusionLoop:
                 self.merger.end(stream)
                 del self.vanished[stream]
 
-    def _release(self, now: float) -> bool:
-        """The inputs due into the filter (live: ``release_at_once``); True if that left
-        some due."""
-        limit = None if self.o.max_wait_s is None else self.o.release_at_once
-        items = self.merger.pop(now, limit)
-        for which, msg in items:
+    def _release(self, now: float) -> None:
+        for which, msg in self.merger.pop(now):
             self._apply(which, msg, now)
-        return limit is not None and len(items) == limit
 
     def _carry(self) -> None:
         """Move the lookahead's start to the filter now: from scratch after a correction

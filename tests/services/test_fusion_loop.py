@@ -95,8 +95,6 @@ def _end(loop: FusionLoop, now: float, names: tuple[str, ...] = ("imu", "encoder
     for n in names:
         loop.take("health", encode(StageHealth(t=now, service=n, status="done")), now)
     loop.step(now, True)
-    while loop.more_due:  # as the shell does: steps at once while inputs are due
-        loop.step(now, True)
     return loop.step(now + END_QUIET_S + 0.01, True)
 
 
@@ -383,29 +381,3 @@ def test_live_a_finite_run_ends_at_its_last_imu_sample_as_offline() -> None:
         assert _end(loop, 2.1)
         imu_t = {m.t for k, m in msgs if k == "imu:0"}
         assert {p.t for p in out.poses} == imu_t, (max_wait_s, max(p.t for p in out.poses))
-
-
-def test_live_a_burst_goes_into_the_filter_a_few_inputs_per_step() -> None:
-    """A FIFO's burst arriving at once: each step takes ``release_at_once`` inputs into
-    the filter and says more are due (the shell steps again at once, taking and sending
-    ahead what arrived meanwhile); the filter ends where taking them all at once does."""
-    ends = []
-    for at_once in (4, 1_000_000):
-        out = _Out()
-        loop = _loop(out, max_wait_s=0.5, exit_when_done=False, release_at_once=at_once)
-        loop.take("cal", encode(_cal("0")), 0.0)
-        for kind, m in _stream(1.0, 3.0):
-            loop.take(kind, encode(m), 5.0)
-        steps = 1
-        loop.step(5.0, True)
-        assert loop.more_due is (at_once == 4)
-        if loop.more_due:
-            assert loop.timeout(5.0) == 0.0
-        while loop.more_due:
-            loop.step(5.0, True)
-            steps += 1
-        taken = sum(loop.stage.engine.counts[k] for k in ("imu", "wheels")) if loop.stage else 0
-        assert taken == 301 and steps == (1 if at_once > 1000 else math.ceil(301 / 4))
-        assert sorted(p.t for p in out.poses) == [round(1.0 + 0.01 * i, 6) for i in range(201)]
-        ends.append(loop.last_out)
-    assert ends[0] is not None and ends[0] == ends[1]
