@@ -1,19 +1,19 @@
 """``chairodom bench latency``: the live pipeline's latency, loss and CPU, as processes.
 
-For each setup (a rate for the IMU and the encoders, each sample on its own;
-the chair's own 1 kHz hardware, the IMU read through its FIFO in bursts and the
-encoder board at 200 Hz), ``chairodom up`` runs the simulated chair on a private loopback
-port, calibrating itself as a chair without a stored calibration does (the rest
-at the start, then the mounting yaw while it drives), and this process
-subscribes like any client. Latency and loss cover the whole run from the first
-fused pose (the moment the calibration comes in included: a backlog released
-then would show as a burst); CPU a window after a warm-up. A fused pose's ``t``
-is the host time at which the simulated driver emitted its IMU sample (through
-the FIFO: the sample's own instant, as the driver stamps it, so its wait in the
-FIFO counts too), so arrival minus ``t`` is the whole path source -> IMU service -> router -> fusion
--> router -> here; the raw and calibrated IMU, timed alike, show where along it
-the time goes. Callbacks only stamp and keep payloads, to add little to what
-they measure. Printed, never asserted.
+For each setup (a rate for the IMU and the encoders, each sample on its own; the
+chair's own 1 kHz hardware, the IMU read through its FIFO in bursts and the encoder
+board at 200 Hz), ``chairodom up`` runs the simulated chair on a private loopback
+port, calibrating itself as a chair without a stored calibration does (the rest at
+the start, then the mounting yaw while it drives), and this process subscribes like
+any client. Latency and loss cover the whole run from the first fused pose (the
+moment the calibration comes in included: a backlog released then would show as a
+burst); CPU a window after a warm-up. A fused pose's ``t`` is the host time at which
+the simulated driver emitted its IMU sample (through the FIFO: the sample's own
+instant, as the driver stamps it, so its wait in the FIFO counts too), so arrival
+minus ``t`` is the whole path source -> IMU service -> router -> fusion -> router ->
+here; the raw and calibrated IMU, timed alike, show where along it the time goes.
+Callbacks only stamp and keep payloads, to add little to what they measure. Printed,
+never asserted.
 """
 
 from __future__ import annotations

@@ -1,0 +1,65 @@
+"""The fusion's own work per IMU sample, in process: the live ``FusionLoop`` (its
+lookahead, default settings) fed a simulated 1 kHz run's calibrated samples and wheel
+readings in the order they would arrive, without a bus, a clock or other processes.
+The bus's and the machine's share of what ``chairodom bench latency`` measures is the
+difference.
+
+    .venv/bin/python tests/support/loop_cost.py 200 0.0105   # 200 Hz wheels, FIFO bursts
+    .venv/bin/python tests/support/loop_cost.py 1000 0       # 1 kHz wheels, each alone
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from chairodom.adapters.dataset import load_run
+from chairodom.adapters.sim import simulate
+from chairodom.common.messages import FusedOdometry, encode
+from chairodom.services.fusion.loop import FusionLoop, LoopIO, LoopOptions
+from chairodom.services.replay import replay_run
+
+
+def main(wheel_hz: int, burst_s: float) -> str:
+    run_dir = Path(tempfile.mkdtemp(prefix="chairodom-loop-cost-")) / "run"
+    simulate(run_dir, route="long", seed=1, imu_rate_hz=1000, wheel_rate_hz=wheel_hz,
+             duration_s=40)  # fmt: skip
+    msgs: list[tuple[str, Any]] = []
+    res = replay_run(load_run(run_dir), sink=lambda k, m: msgs.append((k, m)))
+    inputs = [(k, m) for k, m in msgs if k != "fused"]
+
+    def arrival(kind: str, t: float) -> float:  # a FIFO read gives a burst at its poll
+        return math.ceil(t / burst_s) * burst_s if kind == "imu" and burst_s else t
+
+    order = sorted(
+        (arrival(k, m.t), k != "imu", "imu:0" if k == "imu" else "wheels", encode(m))
+        for k, m in inputs
+    )
+    out: list[bytes] = []
+
+    def publish(o: FusedOdometry) -> None:
+        out.append(encode(o))
+
+    loop = FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [res.calibration])
+    n_imu = sum(1 for k, _ in inputs if k == "imu")
+    t0, i = time.process_time(), 0
+    while i < len(order):
+        now = order[i][0]
+        while i < len(order) and order[i][0] == now:  # a burst, then one step
+            loop.take(order[i][2], order[i][3], now)
+            i += 1
+        loop.step(now, True)
+    cpu = time.process_time() - t0
+    return (
+        f"{n_imu} IMU samples, {len(inputs) - n_imu} wheel readings, {len(out)} published: "
+        f"{1e6 * cpu / n_imu:.0f} us per IMU sample = {1e5 * cpu / n_imu:.1f} % of a core at 1 kHz"
+    )
+
+
+if __name__ == "__main__":
+    print(main(int(sys.argv[1]) if len(sys.argv) > 1 else 200,
+               float(sys.argv[2]) if len(sys.argv) > 2 else 0.0105))  # fmt: skip
