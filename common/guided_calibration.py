@@ -71,7 +71,7 @@ class GuidedImuCalibration:
 
     def __init__(self, settings: GuidedSettings | None = None, imu_id: str = "0") -> None:
         self.s = settings or GuidedSettings()
-        cfg = SelfCalibrationConfig(min_rest_s=self.s.rest_s, max_rest_s=60.0)
+        cfg = SelfCalibrationConfig(min_rest_s=self.s.rest_s, max_rest_s=30.0)
         self.learn = ImuSelfCalibration(self.s.gravity_m_s2, imu_id, cfg, wheels=False)
         self.phase = Phase.REST
         self.result: ImuCalibration | None = None
