@@ -223,7 +223,7 @@ class _Imu:
             cal = stage.calibration
         if cal is not None:
             self._announce(cal, outs[-1].forward_known if outs else False, raw.t)
-        for out in outs:  # at the first rest, those since it if the chair moved meanwhile
+        for out in outs:  # at the first rest also those since its end, if the chair moved
             self.outputs.put(out)
 
     def _announce(self, cal: ImuCalibration, forward: bool, t: float) -> None:
