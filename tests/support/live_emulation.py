@@ -1,0 +1,76 @@
+"""The live fusion emulated in process, deterministically: the offline replay's calibrated
+samples and wheel readings fed to the live ``FusionLoop`` (default settings: the
+lookahead, ``max_wait_s`` 0.5) in the order a replay at ``--speed 1`` delivers them, each
+at its own stamp. Its published poses against the offline replay's at the same stamp
+reproduce ``live_vs_offline.py`` to about 0.2 cm in seconds instead of minutes: the
+bench for trying lookahead changes.
+
+    .venv/bin/python tests/support/live_emulation.py grass-2024-7-29-14h4s53 [--worst 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from accuracy import WARTHOG
+
+from chairodom.adapters.dataset import load_run
+from chairodom.common.messages import FusedOdometry
+from chairodom.services.fusion.loop import FusionLoop, LoopIO, LoopOptions
+from chairodom.services.replay import FUSED_COLUMNS, replay_run
+
+
+def emulate(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The offline fused rows, and per row the distance (m) of the first pose the live
+    loop published at its stamp (NaN where none was)."""
+    msgs: list[tuple[str, Any]] = []
+    res = replay_run(load_run(run_dir), sink=lambda k, m: msgs.append((k, m)))
+    arrivals = sorted(
+        ((m.t, k != "imu", k, m) for k, m in msgs if k != "fused"), key=lambda e: e[:2]
+    )
+    published: dict[float, tuple[float, float]] = {}
+
+    def publish(o: FusedOdometry) -> None:
+        published.setdefault(o.t, (o.x, o.y))
+
+    loop = FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [res.calibration])
+    for now, _, kind, m in arrivals:
+        loop.take("imu:0" if kind == "imu" else "wheels", m, now)
+        loop.step(now, True)
+    off = res.fused
+    d = np.array([math.hypot(published[t][0] - x, published[t][1] - y) if t in published
+                  else np.nan for t, x, y in off[:, :3]])  # fmt: skip
+    return off, d
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", help="DRIVE Warthog log names, or dataset directories")
+    ap.add_argument("--worst", type=int, default=0, help="list the N worst moments")
+    a = ap.parse_args()
+    col = FUSED_COLUMNS.index
+    for name in a.runs:
+        run_dir = Path(name) if Path(name).is_dir() else WARTHOG / name
+        off, d = emulate(run_dir)
+        moved = np.hypot(*(off[:, 1:3] - off[0, 1:3]).T) > 0.05
+        drive = d[int(moved.argmax()) :] if moved.any() else d[:0]
+        p = np.nanpercentile
+        print(f"{run_dir.name}: published {int(np.isfinite(d).sum())}/{len(d)}; all p50 "
+              f"{p(d, 50) * 100:.2f} p99 {p(d, 99) * 100:.2f} cm; drive p99 "
+              f"{p(drive, 99) * 100 if drive.size else math.nan:.2f} max "
+              f"{np.nanmax(d) * 100:.2f} cm")  # fmt: skip
+        for i in sorted(np.argsort(-np.nan_to_num(d))[: a.worst]):
+            r = off[i]
+            print(f"  t+{r[0] - off[0, 0]:7.2f} s  {d[i] * 100:5.2f} cm  vx {r[col('vx')]:5.2f} "
+                  f"wz {r[col('wz')]:5.2f} stationary {int(r[col('stationary')])} "
+                  f"slip {int(r[col('slip')])}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
