@@ -43,6 +43,7 @@ from chairodom.common.errors import ConfigError
 __all__ = ["COUNTS", "Mpu9250", "Mpu9250Config", "Mpu9250Source", "Reading", "open_mpu9250"]
 
 FRAME = 12  # FIFO frame: accel x y z, gyro x y z (big-endian int16)
+FIFO_FRAMES = regs.PARTS[0x71].fifo_bytes // FRAME  # whole frames in an MPU-9250's FIFO: 42
 _BLOCK = 32 // FRAME * FRAME  # FIFO bytes per read_i2c_block_data (smbus2 reads <= 32)
 _RATE = regs.INTERNAL_RATE_HZ
 

@@ -103,10 +103,11 @@ def _rows(
     sim = simulate_run(src.sim_route, src.sim_seed, imu_rate_hz=rate)
     offset = sim.meta["simulation"]["truth"]["clock_offset_s"]
     poll = 0.0
-    if src.sim_fifo:  # as an MPU-9250's 512-byte FIFO of 12-byte frames is read
+    if src.sim_fifo:  # as an MPU-9250's FIFO is read
         from chairodom.adapters.hw.imu_i2c import fifo_poll_s
+        from chairodom.adapters.hw.mpu9250 import FIFO_FRAMES
 
-        poll = fifo_poll_s(rate, 512 // 12)
+        poll = fifo_poll_s(rate, FIFO_FRAMES)
     schedule = src.sim_schedule(sim.duration_s, offset, poll)
     if cal is None and src.start_at is None and not src.wait_start and src.sim_laps is None:
         cal = _calibration_of_a_lap(sim)

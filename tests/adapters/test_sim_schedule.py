@@ -75,8 +75,9 @@ def test_through_the_fifo_the_samples_come_in_bursts_each_once_with_its_own_inst
     1 kHz, 10 or 11 samples every 10.5 ms, in order and each once, although the simulated
     link below swapped and repeated rows."""
     from chairodom.adapters.hw.imu_i2c import fifo_poll_s
+    from chairodom.adapters.hw.mpu9250 import FIFO_FRAMES
 
-    poll = fifo_poll_s(1000.0, 512 // 12)
+    poll = fifo_poll_s(1000.0, FIFO_FRAMES)
     rows = [[k * 0.001, float(k)] for k in range(1000)]
     rows[100], rows[101] = rows[101], rows[100]  # swapped by the link
     rows.insert(500, rows[500])  # and repeated
