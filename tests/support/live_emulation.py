@@ -20,9 +20,37 @@ import numpy as np
 from accuracy import WARTHOG
 
 from chairodom.adapters.dataset import load_run
-from chairodom.common.messages import FusedOdometry
+from chairodom.common.messages import FusedOdometry, encode
 from chairodom.services.fusion.loop import FusionLoop, LoopIO, LoopOptions
 from chairodom.services.replay import FUSED_COLUMNS, replay_run
+
+
+def arrivals(
+    msgs: list[tuple[str, Any]], burst_s: float = 0.0, encoded: bool = False
+) -> list[tuple[float, str, Any]]:
+    """``(now, stream, payload)`` of a replay's IMU samples and wheel readings in the order
+    a live run delivers them: each at its stamp (``burst_s``: the IMU's in FIFO reads that
+    often), ties IMU first; ``encoded``: as bytes, as the bus carries them."""
+    out = []
+    for kind, m in msgs:
+        if kind == "fused":
+            continue
+        imu = kind == "imu"
+        now = math.ceil(m.t / burst_s) * burst_s if imu and burst_s else m.t
+        out.append((now, not imu, "imu:0" if imu else "wheels", encode(m) if encoded else m))
+    out.sort(key=lambda e: e[:2])
+    return [(now, stream, p) for now, _, stream, p in out]
+
+
+def feed(loop: FusionLoop, order: list[tuple[float, str, Any]]) -> None:
+    """The inputs into the loop, one step after everything that arrived at once."""
+    i = 0
+    while i < len(order):
+        now = order[i][0]
+        while i < len(order) and order[i][0] == now:
+            loop.take(order[i][1], order[i][2], now)
+            i += 1
+        loop.step(now, True)
 
 
 def emulate(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -30,18 +58,13 @@ def emulate(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     loop published at its stamp (NaN where none was)."""
     msgs: list[tuple[str, Any]] = []
     res = replay_run(load_run(run_dir), sink=lambda k, m: msgs.append((k, m)))
-    arrivals = sorted(
-        ((m.t, k != "imu", k, m) for k, m in msgs if k != "fused"), key=lambda e: e[:2]
-    )
     published: dict[float, tuple[float, float]] = {}
 
     def publish(o: FusedOdometry) -> None:
         published.setdefault(o.t, (o.x, o.y))
 
     loop = FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [res.calibration])
-    for now, _, kind, m in arrivals:
-        loop.take("imu:0" if kind == "imu" else "wheels", m, now)
-        loop.step(now, True)
+    feed(loop, arrivals(msgs))
     off = res.fused
     d = np.array([math.hypot(published[t][0] - x, published[t][1] - y) if t in published
                   else np.nan for t, x, y in off[:, :3]])  # fmt: skip

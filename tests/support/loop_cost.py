@@ -10,12 +10,13 @@ difference.
 
 from __future__ import annotations
 
-import math
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from live_emulation import arrivals, feed
 
 from chairodom.adapters.dataset import load_run
 from chairodom.adapters.sim import simulate
@@ -30,32 +31,19 @@ def main(wheel_hz: int, burst_s: float) -> str:
              duration_s=40)  # fmt: skip
     msgs: list[tuple[str, Any]] = []
     res = replay_run(load_run(run_dir), sink=lambda k, m: msgs.append((k, m)))
-    inputs = [(k, m) for k, m in msgs if k != "fused"]
-
-    def arrival(kind: str, t: float) -> float:  # a FIFO read gives a burst at its poll
-        return math.ceil(t / burst_s) * burst_s if kind == "imu" and burst_s else t
-
-    order = sorted(
-        (arrival(k, m.t), k != "imu", "imu:0" if k == "imu" else "wheels", encode(m))
-        for k, m in inputs
-    )
+    order = arrivals(msgs, burst_s, encoded=True)
     out: list[bytes] = []
 
     def publish(o: FusedOdometry) -> None:
         out.append(encode(o))
 
     loop = FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [res.calibration])
-    n_imu = sum(1 for k, _ in inputs if k == "imu")
-    t0, i = time.process_time(), 0
-    while i < len(order):
-        now = order[i][0]
-        while i < len(order) and order[i][0] == now:  # a burst, then one step
-            loop.take(order[i][2], order[i][3], now)
-            i += 1
-        loop.step(now, True)
+    n_imu = sum(1 for k, _ in msgs if k == "imu")
+    t0 = time.process_time()
+    feed(loop, order)
     cpu = time.process_time() - t0
     return (
-        f"{n_imu} IMU samples, {len(inputs) - n_imu} wheel readings, {len(out)} published: "
+        f"{n_imu} IMU samples, {len(order) - n_imu} wheel readings, {len(out)} published: "
         f"{1e6 * cpu / n_imu:.0f} us per IMU sample = {1e5 * cpu / n_imu:.1f} % of a core at 1 kHz"
     )
 
