@@ -228,7 +228,7 @@ CHAIR_1KHZ = Setup(1000.0, 200.0, fifo=True)
 
 
 def _report(setup: Setup, cap: _Capture, logfile: Path) -> str:
-    """The block of one rate: latency per hop, loss by time stamp, CPU, health, shutdown."""
+    """The block of one setup: latency per hop, loss by time stamp, CPU, health, shutdown."""
     from chairodom.common.messages import FusedOdometry, ImuSample, RawImu
 
     w0, w1 = cap.first_t, cap.window[1]
