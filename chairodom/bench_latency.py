@@ -246,7 +246,9 @@ def _report(setup: Setup, cap: _Capture, logfile: Path) -> str:
     for p, name in sorted(cap.procs.items(), key=lambda kv: (kv[1] != "up", kv[1])):
         if p in cap.cpu[0] and p in cap.cpu[1]:  # a restarted service is left out
             cpu.append(f"{name} {100.0 * (cap.cpu[1][p] - cap.cpu[0][p]) / tck / cap.wall_s:.1f}")
-    cpu.append(f"bench subscriber {100.0 * cap.own_cpu_s / cap.wall_s:.1f}")
+    got = sum(cap.window[0] <= r < cap.window[1] for log in cap.logs.values() for r, _ in log)
+    cpu.append(f"bench subscriber {100.0 * cap.own_cpu_s / cap.wall_s:.1f} (receiving "
+               f"{got / cap.wall_s:.0f} msg/s, doing nothing else)")  # fmt: skip
     (b0, t0), (b1, t1) = cap.machine
     busy = 100.0 * (os.cpu_count() or 1) * (b1 - b0) / max(t1 - t0, 1)
     h0, h1 = cap.health
