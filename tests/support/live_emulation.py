@@ -6,6 +6,11 @@ reproduce ``live_vs_offline.py`` to about 0.2 cm in seconds instead of minutes: 
 bench for trying lookahead changes.
 
     .venv/bin/python tests/support/live_emulation.py grass-2024-7-29-14h4s53 [--worst 8]
+
+``--truth 0.2`` also scores both against the run's ground truth where it matters here,
+locally: the distance travelled over the last 0.2 s (about the wheels' latency on DRIVE)
+by the live pose (from the offline pose that long before) and by the offline one, each
+against the truth's, over the windows in which the truth moved more than 2 cm.
 """
 
 from __future__ import annotations
@@ -53,9 +58,9 @@ def feed(loop: FusionLoop, order: list[tuple[float, str, Any]]) -> None:
         loop.step(now, True)
 
 
-def emulate(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """The offline fused rows, and per row the distance (m) of the first pose the live
-    loop published at its stamp (NaN where none was)."""
+def emulate(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The offline fused rows; per row the first pose (x, y) the live loop published at
+    its stamp (NaN where none was), and its distance (m) from the offline one."""
     msgs: list[tuple[str, Any]] = []
     res = replay_run(load_run(run_dir), sink=lambda k, m: msgs.append((k, m)))
     published: dict[float, tuple[float, float]] = {}
@@ -66,20 +71,42 @@ def emulate(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     loop = FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [res.calibration])
     feed(loop, arrivals(msgs))
     off = res.fused
-    d = np.array([math.hypot(published[t][0] - x, published[t][1] - y) if t in published
-                  else np.nan for t, x, y in off[:, :3]])  # fmt: skip
-    return off, d
+    live = np.array([published.get(t, (np.nan, np.nan)) for t in off[:, 0]]).reshape(-1, 2)
+    return off, live, np.hypot(*(live - off[:, 1:3]).T)
+
+
+def against_truth(run_dir: Path, off: np.ndarray, live: np.ndarray, window_s: float) -> str:
+    """The distance travelled over ``window_s`` by the live and the offline poses, each
+    against the ground truth's (p50/p95/p99 of the difference, cm)."""
+    gt = load_run(run_dir).truth
+    if gt is None:
+        return "  no ground truth"
+    t = off[:, 0]
+    n = max(1, round(window_s / float(np.median(np.diff(t)))))
+    gx, gy = (np.interp(t, gt.col("t"), gt.col(k)) for k in ("x", "y"))
+    truth = np.hypot(gx[n:] - gx[:-n], gy[n:] - gy[:-n])
+    offline = np.hypot(*(off[n:, 1:3] - off[:-n, 1:3]).T)
+    ahead = np.hypot(*(live[n:] - off[:-n, 1:3]).T)
+    use = (truth > 0.02) & np.isfinite(ahead)
+    p = (50, 95, 99)
+    e_off, e_live = (np.percentile(np.abs(x[use] - truth[use]), p) * 100 for x in (offline, ahead))
+    return (
+        f"  over {n * float(np.median(np.diff(t))):.2f} s windows ({int(use.sum())} moving), "
+        f"distance travelled against the truth's, p50/p95/p99 cm: offline "
+        f"{'/'.join(f'{v:.2f}' for v in e_off)}, live {'/'.join(f'{v:.2f}' for v in e_live)}"
+    )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", help="DRIVE Warthog log names, or dataset directories")
     ap.add_argument("--worst", type=int, default=0, help="list the N worst moments")
+    ap.add_argument("--truth", type=float, metavar="S", help="score against ground truth")
     a = ap.parse_args()
     col = FUSED_COLUMNS.index
     for name in a.runs:
         run_dir = Path(name) if Path(name).is_dir() else WARTHOG / name
-        off, d = emulate(run_dir)
+        off, live, d = emulate(run_dir)
         moved = np.hypot(*(off[:, 1:3] - off[0, 1:3]).T) > 0.05
         drive = d[int(moved.argmax()) :] if moved.any() else d[:0]
         p = np.nanpercentile
@@ -92,6 +119,8 @@ def main() -> int:
             print(f"  t+{r[0] - off[0, 0]:7.2f} s  {d[i] * 100:5.2f} cm  vx {r[col('vx')]:5.2f} "
                   f"wz {r[col('wz')]:5.2f} stationary {int(r[col('stationary')])} "
                   f"slip {int(r[col('slip')])}")  # fmt: skip
+        if a.truth:
+            print(against_truth(run_dir, off, live, a.truth))
     return 0
 
 

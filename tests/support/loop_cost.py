@@ -1,16 +1,21 @@
 """The fusion's own work per IMU sample, in process: the live ``FusionLoop`` (its
 lookahead, default settings) fed a simulated 1 kHz run's calibrated samples and wheel
-readings in the order they would arrive, without a bus, a clock or other processes.
-The bus's and the machine's share of what ``chairodom bench latency`` measures is the
-difference.
+readings in the order they would arrive, without a bus or other processes. The bus's and
+the machine's share of what ``chairodom bench latency`` measures is the difference.
 
-    .venv/bin/python tests/support/loop_cost.py 200 0.0105   # 200 Hz wheels, FIFO bursts
-    .venv/bin/python tests/support/loop_cost.py 1000 0       # 1 kHz wheels, each alone
+``--paced`` feeds the same inputs a second time at their real pace (sleeping until each
+arrival, as the fusion service waits for its inbox; ``--spin``: waiting in a busy loop
+instead) and prints both, with the time spent in the loop itself: on this machine the
+same work takes about twice as long when it comes in pieces with idle time between them,
+which is most of the gap to the live figure.
+
+    .venv/bin/python tests/support/loop_cost.py 200 0.0105 [--paced [--spin]]  # FIFO, 200 Hz
+    .venv/bin/python tests/support/loop_cost.py 1000 0 [--paced]                # 1 kHz wheels
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 import tempfile
 import time
 from pathlib import Path
@@ -20,12 +25,41 @@ from live_emulation import arrivals, feed
 
 from chairodom.adapters.dataset import load_run
 from chairodom.adapters.sim import simulate
-from chairodom.common.messages import FusedOdometry, encode
+from chairodom.common.messages import FusedOdometry, ImuCalibration, encode
 from chairodom.services.fusion.loop import FusionLoop, LoopIO, LoopOptions
 from chairodom.services.replay import replay_run
 
 
-def main(wheel_hz: int, burst_s: float) -> str:
+def _loop(cal: ImuCalibration, out: list[bytes]) -> FusionLoop:
+    def publish(o: FusedOdometry) -> None:
+        out.append(encode(o))
+
+    return FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [cal])
+
+
+def _paced(
+    loop: FusionLoop, order: list[tuple[float, str, Any]], spin: bool
+) -> tuple[float, float, float]:
+    """``feed`` at the inputs' own pace: (CPU s, wall s, s spent in the loop's calls)."""
+    wall0, t0, cpu0 = time.monotonic(), order[0][0], time.process_time()
+    i, work = 0, 0.0
+    while i < len(order):
+        now = order[i][0]
+        due = wall0 + now - t0
+        while spin and time.monotonic() < due:
+            pass
+        if due > time.monotonic():
+            time.sleep(due - time.monotonic())
+        a = time.perf_counter()
+        while i < len(order) and order[i][0] == now:
+            loop.take(order[i][1], order[i][2], now)
+            i += 1
+        loop.step(now, True)
+        work += time.perf_counter() - a
+    return time.process_time() - cpu0, time.monotonic() - wall0, work
+
+
+def main(wheel_hz: int, burst_s: float, paced: bool = False, spin: bool = False) -> str:
     run_dir = Path(tempfile.mkdtemp(prefix="chairodom-loop-cost-")) / "run"
     simulate(run_dir, route="long", seed=1, imu_rate_hz=1000, wheel_rate_hz=wheel_hz,
              duration_s=40)  # fmt: skip
@@ -33,21 +67,34 @@ def main(wheel_hz: int, burst_s: float) -> str:
     res = replay_run(load_run(run_dir), sink=lambda k, m: msgs.append((k, m)))
     order = arrivals(msgs, burst_s, encoded=True)
     out: list[bytes] = []
-
-    def publish(o: FusedOdometry) -> None:
-        out.append(encode(o))
-
-    loop = FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [res.calibration])
+    loop = _loop(res.calibration, out)
     n_imu = sum(1 for k, _ in msgs if k == "imu")
     t0 = time.process_time()
     feed(loop, order)
     cpu = time.process_time() - t0
-    return (
+    lines = [
         f"{n_imu} IMU samples, {len(order) - n_imu} wheel readings, {len(out)} published: "
         f"{1e6 * cpu / n_imu:.0f} us per IMU sample = {1e5 * cpu / n_imu:.1f} % of a core at 1 kHz"
-    )
+    ]
+    if paced:
+        again: list[bytes] = []
+        cpu_p, wall, work = _paced(_loop(res.calibration, again), order, spin)
+        same = "the same poses" if again == out else "OTHER POSES than back to back"
+        how = "waiting in a busy loop" if spin else "sleeping between arrivals"
+        lines.append(
+            f"paced in real time ({wall:.0f} s, {how}): CPU {1e6 * cpu_p / n_imu:.0f} us per "
+            f"IMU sample = {100 * cpu_p / wall:.1f} % of a core; in the loop's calls "
+            f"{1e6 * work / n_imu:.0f} us per sample, {work / cpu:.2f}x the time back to back "
+            f"({same})"
+        )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
-    print(main(int(sys.argv[1]) if len(sys.argv) > 1 else 200,
-               float(sys.argv[2]) if len(sys.argv) > 2 else 0.0105))  # fmt: skip
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("wheel_hz", type=int, nargs="?", default=200)
+    ap.add_argument("burst_s", type=float, nargs="?", default=0.0105, help="IMU FIFO read period")
+    ap.add_argument("--paced", action="store_true", help="also fed at the real pace")
+    ap.add_argument("--spin", action="store_true", help="paced: wait by spinning, not sleeping")
+    a = ap.parse_args()
+    print(main(a.wheel_hz, a.burst_s, a.paced, a.spin))
