@@ -48,8 +48,9 @@ def _paced(
         due = wall0 + now - t0
         while spin and time.monotonic() < due:
             pass
-        if due > time.monotonic():
-            time.sleep(due - time.monotonic())
+        wait = due - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
         a = time.perf_counter()
         while i < len(order) and order[i][0] == now:
             loop.take(order[i][1], order[i][2], now)
