@@ -91,8 +91,9 @@ def _part(path: str) -> str:
     return next((v for k, v in PARTS.items() if path.endswith(k)), "other")
 
 
-def _profile(cal: ImuCalibration, order: list[tuple[float, str, Any]], per_sample_us: float,
-             n_imu: int) -> list[str]:  # fmt: skip
+def _profile(
+    cal: ImuCalibration, order: list[tuple[float, str, Any]], per_sample_us: float
+) -> list[str]:
     """The time back to back by part, us per IMU sample."""
     prof = cProfile.Profile()
     loop = _loop(cal, [])
@@ -132,7 +133,7 @@ def main(
     ]
     if profile:
         lines.append("by part, back to back (us per IMU sample, share):")
-        lines += _profile(res.calibration, order, 1e6 * cpu / n_imu, n_imu)
+        lines += _profile(res.calibration, order, 1e6 * cpu / n_imu)
     if paced:
         again: list[bytes] = []
         cpu_p, wall, work = _paced(_loop(res.calibration, again), order, spin)
