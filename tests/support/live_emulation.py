@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 from accuracy import WARTHOG
+from live_vs_offline import at_stamps, drive_start
 
 from chairodom.adapters.dataset import load_run
 from chairodom.common.messages import FusedOdometry, encode
@@ -71,7 +72,7 @@ def emulate(run_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     loop = FusionLoop(LoopOptions(max_wait_s=0.5), LoopIO(publish=publish), [res.calibration])
     feed(loop, arrivals(msgs))
     off = res.fused
-    live = np.array([published.get(t, (np.nan, np.nan)) for t in off[:, 0]]).reshape(-1, 2)
+    live = at_stamps(off, published)
     return off, live, np.hypot(*(live - off[:, 1:3]).T)
 
 
@@ -107,8 +108,7 @@ def main() -> int:
     for name in a.runs:
         run_dir = Path(name) if Path(name).is_dir() else WARTHOG / name
         off, live, d = emulate(run_dir)
-        moved = np.hypot(*(off[:, 1:3] - off[0, 1:3]).T) > 0.05
-        drive = d[int(moved.argmax()) :] if moved.any() else d[:0]
+        drive = d[drive_start(off) :]
         p = np.nanpercentile
         print(f"{run_dir.name}: published {int(np.isfinite(d).sum())}/{len(d)}; all p50 "
               f"{p(d, 50) * 100:.2f} p99 {p(d, 99) * 100:.2f} cm; drive p99 "

@@ -45,6 +45,18 @@ def published(recording: Path) -> dict[float, tuple[float, float]]:
     return out
 
 
+def at_stamps(offline: np.ndarray, poses: dict[float, tuple[float, float]]) -> np.ndarray:
+    """Per offline row, the pose (x, y) published at its stamp (NaN where none was)."""
+    return np.array([poses.get(t, (np.nan, np.nan)) for t in offline[:, 0]]).reshape(-1, 2)
+
+
+def drive_start(offline: np.ndarray) -> int:
+    """The first row whose offline pose has moved 5 cm (the row count if none has): the
+    rest before it adds exact zeros."""
+    moved = np.hypot(*(offline[:, 1:3] - offline[0, 1:3]).T) > 0.05
+    return int(moved.argmax()) if moved.any() else len(offline)
+
+
 def _stats(d: np.ndarray) -> str:
     if d.size == 0:
         return "none"
@@ -67,10 +79,8 @@ def compare(run_dir: Path, speed: float, tmp: Path) -> str:
         return f"{run_dir.name} x{speed:g}: up exit {up.returncode}: {err.strip()[-300:]}"
     live = published(rec)
     t = offline[:, 0]
-    d = np.array([np.hypot(*(np.array(live[s]) - offline[i, 1:3])) if s in live else np.nan
-                  for i, s in enumerate(t)])  # fmt: skip
-    moved = np.hypot(*(offline[:, 1:3] - offline[0, 1:3]).T) > 0.05
-    drive = int(moved.argmax()) if moved.any() else len(t)
+    d = np.hypot(*(at_stamps(offline, live) - offline[:, 1:3]).T)
+    drive = drive_start(offline)
     n = int(np.isfinite(d).sum())
     return (
         f"{run_dir.name} x{speed:g}: published {n}/{len(t)} (+{len(live) - n} at other "
