@@ -30,6 +30,7 @@ from chairodom.common.messages import (
     WheelOdometry,
     decode,
 )
+from chairodom.common.self_calibration import SelfCalibrationConfig
 from chairodom.evaluate import evaluate_estimates, format_table
 from chairodom.services.sources import parse_source
 
@@ -89,5 +90,7 @@ def evaluate_live(o: UpOptions, start_at: float | None) -> str:
             raise DatasetError(f"{spec.path}: no ground_truth.csv to evaluate against")
         truth, name = run.truth.data, f"live {run.meta.name}"
     started = est["fused"][0, 0] - truth[0, 0]
-    note = f"\nfused odometry from t+{started:.1f} s (once the IMU's first rest had lasted 3 s)"
+    rest_s = SelfCalibrationConfig().max_rest_s  # when the IMU service takes its first rest
+    note = f"\nfused odometry from t+{started:.1f} s"
+    note += f" (once the IMU's first rest had lasted {rest_s:g} s)"
     return format_table(evaluate_estimates(name, truth, est)) + (note if started > 1.0 else "")
